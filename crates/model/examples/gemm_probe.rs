@@ -1,38 +1,61 @@
-use faer::{Accum, MatMut, MatRef, Par};
-use rayon::prelude::*;
+//! GEMM probe at the model's linear shapes: faer (a row-major weight) against the packed kernel
+//! (`Tensor::pack_for_linear`), on 1 and 2 rayon threads, best of N runs.
+//!
+//! `cargo run --release -p internvla-model --example gemm_probe [-- --runs 7 --shape 100,2048,6144 --bf16]`
+
+use internvla_model::{DType, Device, Tensor};
 use std::time::Instant;
-fn mm(c: &mut [f32], ldc: usize, a: &[f32], b: &[f32], m: usize, k: usize, n: usize, par: Par) {
-    let av = MatRef::from_row_major_slice(a, m, k);
-    let bv = MatRef::from_row_major_slice(b, n, k).transpose();
-    let cv = MatMut::from_column_major_slice_with_stride_mut(c, n, m, ldc).transpose_mut();
-    faer::linalg::matmul::matmul(cv, Accum::Replace, av, bv, 1.0f32, par);
+
+fn random(n: usize, seed: u64, scale: f32) -> Vec<f32> {
+    let mut s = seed;
+    (0..n)
+        .map(|_| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 2.0 * scale
+        })
+        .collect()
 }
+
+fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
+    f();
+    (0..runs)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
 fn main() {
-    for &(m, k, n) in &[(100usize, 2048usize, 6144usize), (100, 1024, 3072), (612, 2048, 6144), (512, 1024, 4096), (50, 1024, 3072)] {
-        let a = vec![0.5f32; m * k];
-        let b: Vec<f32> = (0..n * k).map(|i| (i % 7) as f32 * 0.01).collect();
-        let mut c = vec![0f32; m * n];
-        let gf = |t: f64| 2.0 * (m * k * n) as f64 / t / 1e9;
-        let mut best = [f64::MAX; 4];
-        for _ in 0..7 {
-            let t = Instant::now(); mm(&mut c, n, &a, &b, m, k, n, Par::Seq); best[0] = best[0].min(t.elapsed().as_secs_f64());
-            let t = Instant::now(); mm(&mut c, n, &a, &b, m, k, n, Par::rayon(2)); best[1] = best[1].min(t.elapsed().as_secs_f64());
-            // split N in two halves, one per thread
-            let t = Instant::now();
-            let half = n / 2;
-            let (b0, b1) = b.split_at(half * k);
-            // columns [0, half) and [half, n) of c: use strided views on disjoint column ranges via raw split of rows is not possible; compute into two buffers
-            let (mut c0, mut c1) = (vec![0f32; m * half], vec![0f32; m * (n - half)]);
-            rayon::join(|| mm(&mut c0, half, &a, b0, m, k, half, Par::Seq), || mm(&mut c1, n - half, &a, b1, m, k, n - half, Par::Seq));
-            best[2] = best[2].min(t.elapsed().as_secs_f64());
-            // split M in two
-            let t = Instant::now();
-            let hm = m / 2;
-            let (ca, cb) = c.split_at_mut(hm * n);
-            let (aa, ab) = a.split_at(hm * k);
-            rayon::join(|| mm(ca, n, aa, &b, hm, k, n, Par::Seq), || mm(cb, n, ab, &b, m - hm, k, n, Par::Seq));
-            best[3] = best[3].min(t.elapsed().as_secs_f64());
+    let args: Vec<String> = std::env::args().collect();
+    let arg = |name: &str| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned();
+    let runs: usize = arg("--runs").and_then(|v| v.parse().ok()).unwrap_or(7);
+    let bf16 = args.iter().any(|a| a == "--bf16");
+    let shapes: Vec<(usize, usize, usize)> = match arg("--shape") {
+        Some(s) => {
+            let v: Vec<usize> = s.split(',').filter_map(|x| x.parse().ok()).collect();
+            vec![(v[0], v[1], v[2])]
         }
-        println!("{m}x{k}x{n}: seq {:.0} | faer rayon(2) {:.0} | split N {:.0} | split M {:.0} GF/s", gf(best[0]), gf(best[1]), gf(best[2]), gf(best[3]));
+        None => vec![(100, 2048, 6144), (612, 2048, 6144), (100, 1024, 3072), (512, 1024, 4096), (50, 1024, 3072), (100, 6144, 2048), (100, 1024, 8192)],
+    };
+    let pools: Vec<(usize, rayon::ThreadPool)> =
+        [1usize, 2].iter().map(|&t| (t, rayon::ThreadPoolBuilder::new().num_threads(t).build().expect("pool"))).collect();
+    println!("{:<18} {:>12} {:>12} {:>12} {:>12}   (GFLOP/s, best of {runs}{})", "M x K x N", "faer 1t", "packed 1t", "faer 2t", "packed 2t", if bf16 { ", bf16 weights" } else { "" });
+    for (m, k, n) in shapes {
+        let x = Tensor::from_f32(random(m * k, 1, 1.0), [m, k], &Device::Cpu).expect("x");
+        let mut w = Tensor::from_f32(random(n * k, 2, 0.02), [n, k], &Device::Cpu).expect("w");
+        if bf16 {
+            w = w.to_dtype(DType::BF16).expect("bf16");
+        }
+        let packed = w.pack_for_linear().expect("pack");
+        let gf = |t: f64| 2.0 * (m * k * n) as f64 / t / 1e9;
+        let mut row = Vec::new();
+        for (_, pool) in &pools {
+            for weight in [&w, &packed] {
+                row.push(gf(pool.install(|| best_of(runs, || drop(std::hint::black_box(x.linear(weight, None).expect("linear")))))));
+            }
+        }
+        println!("{:<18} {:>12.1} {:>12.1} {:>12.1} {:>12.1}", format!("{m}x{k}x{n}"), row[0], row[1], row[2], row[3]);
     }
 }

@@ -49,6 +49,12 @@ pub enum Error {
         /// The device.
         device: crate::Device,
     },
+    /// An op other than `linear` (or unpacking) was given a weight packed for linear layers.
+    #[error("op {op} cannot read a weight packed for linear layers (unpack it with to_dtype first)")]
+    PackedWeight {
+        /// The op.
+        op: &'static str,
+    },
     /// A safetensors file that cannot be read (truncated, bad header, ...).
     #[error("safetensors {path}: {msg}")]
     Safetensors {

@@ -15,9 +15,10 @@ pub struct Linear {
 }
 
 impl Linear {
-    /// Loads `weight` (and `bias` when `with_bias`) under `w`.
+    /// Loads `weight` (and `bias` when `with_bias`) under `w`. Where the CPU's packed GEMM beats
+    /// faer for this shape, the weight is repacked once here (and its row-major copy dropped).
     pub fn load(w: &WeightHandle<'_>, out_features: usize, in_features: usize, with_bias: bool) -> Result<Self> {
-        let weight = w.get("weight", &[out_features, in_features])?;
+        let weight = w.get("weight", &[out_features, in_features])?.pack_for_linear_when_faster()?;
         let bias = if with_bias { Some(w.get_f32("bias", &[out_features])?) } else { None };
         Ok(Linear { weight, bias })
     }

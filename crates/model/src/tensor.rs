@@ -170,6 +170,29 @@ impl Tensor {
         }
     }
 
+    /// This Linear weight [N, K] (f32 or bf16) repacked into the panel layout of the CPU GEMM
+    /// kernel, for [`Tensor::linear`]. The result holds the only copy (drop `self` to free the
+    /// row-major one); `linear`, `embedding` (row gathers), `to_vec_f32` and `to_dtype` (which
+    /// unpack) read it, every other op returns [`Error::PackedWeight`].
+    pub fn pack_for_linear(&self) -> Result<Tensor> {
+        let [n, k] = *self.dims() else { shape_err!("pack_for_linear: a Linear weight is [out, in], got {}", self.shape) };
+        dispatch!(self, s => Ok(self.wrap(self.shape.clone(), s.pack_for_linear(n, k)?)))
+    }
+
+    /// [`Tensor::pack_for_linear`] where the packed kernel beats faer for this weight's shape
+    /// class, else the same tensor.
+    pub(crate) fn pack_for_linear_when_faster(&self) -> Result<Tensor> {
+        match *self.dims() {
+            [n, k] if crate::backend::cpu::packed_gemm::is_faster_than_faer(n, k) && self.dtype() != DType::I64 => self.pack_for_linear(),
+            _ => Ok(self.clone()),
+        }
+    }
+
+    /// Whether this tensor is a weight packed by [`Tensor::pack_for_linear`].
+    pub fn is_packed_for_linear(&self) -> bool {
+        matches!(&*self.storage, Storage::Cpu(CpuStorage::Packed(_)))
+    }
+
     fn matmul_impl(&self, rhs: &Tensor, rhs_transposed: bool) -> Result<Tensor> {
         let (ld, rd) = (self.dims(), rhs.dims());
         if ld.len() < 2 || rd.len() < 2 {

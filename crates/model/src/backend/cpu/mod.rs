@@ -7,11 +7,13 @@ pub(crate) mod elementwise;
 mod fastmath;
 pub(crate) mod gemm;
 mod norm;
+pub(crate) mod packed_gemm;
 mod rope;
 
 use crate::backend::{AttentionDims, BackendStorage, BinaryOp, DeltaRuleDims, DeltaRuleMode, MaskSpec, MatmulDims, NormOp, Storage, UnaryOp};
 use crate::{DType, Device, Error, Result};
 use half::bf16;
+use packed_gemm::PackedWeight;
 use rayon::prelude::*;
 
 /// Host storage of one tensor.
@@ -20,6 +22,9 @@ pub(crate) enum CpuStorage {
     F32(Vec<f32>),
     BF16(Vec<bf16>),
     I64(Vec<i64>),
+    /// A Linear weight [N, K] in the panel layout of [`packed_gemm`]: only `linear` (and
+    /// unpacking: `to_f32_vec`, `to_dtype`, row gathers) can read it.
+    Packed(PackedWeight),
 }
 
 impl CpuStorage {
@@ -27,8 +32,19 @@ impl CpuStorage {
     pub(crate) fn f32(&self, op: &'static str) -> Result<&[f32]> {
         match self {
             CpuStorage::F32(v) => Ok(v),
+            CpuStorage::Packed(_) => Err(Error::PackedWeight { op }),
             other => Err(Error::DType { op, expected: "f32", found: other.dtype() }),
         }
+    }
+
+    /// This [n, k] weight in the packed layout (already packed: a copy).
+    pub(crate) fn pack_for_linear(&self, n: usize, k: usize) -> Result<CpuStorage> {
+        Ok(CpuStorage::Packed(match self {
+            CpuStorage::F32(v) => PackedWeight::from_f32(v, n, k)?,
+            CpuStorage::BF16(v) => PackedWeight::from_bf16(v, n, k)?,
+            CpuStorage::Packed(p) => p.clone(),
+            CpuStorage::I64(_) => return Err(Error::DType { op: "pack_for_linear", expected: "f32 or bf16", found: DType::I64 }),
+        }))
     }
 }
 
@@ -55,6 +71,7 @@ impl BackendStorage for CpuStorage {
             CpuStorage::F32(_) => DType::F32,
             CpuStorage::BF16(_) => DType::BF16,
             CpuStorage::I64(_) => DType::I64,
+            CpuStorage::Packed(p) => p.dtype(),
         }
     }
 
@@ -63,6 +80,7 @@ impl BackendStorage for CpuStorage {
             CpuStorage::F32(v) => v.clone(),
             CpuStorage::BF16(v) => bf16_to_f32(v),
             CpuStorage::I64(v) => v.iter().map(|&x| x as f32).collect(),
+            CpuStorage::Packed(p) => p.to_f32_row_major(),
         })
     }
 
@@ -75,6 +93,12 @@ impl BackendStorage for CpuStorage {
 
     fn to_dtype(&self, dtype: DType) -> Result<Self> {
         Ok(match (self, dtype) {
+            // Unpacking gives the row-major weight back (lossless in its own dtype).
+            (CpuStorage::Packed(p), DType::BF16) => match p.to_bf16_row_major() {
+                Some(v) => CpuStorage::BF16(v),
+                None => CpuStorage::F32(p.to_f32_row_major()).to_dtype(DType::BF16)?,
+            },
+            (CpuStorage::Packed(p), DType::F32) => CpuStorage::F32(p.to_f32_row_major()),
             (s, d) if s.dtype() == d => s.clone(),
             (s, DType::F32) => CpuStorage::F32(s.to_f32_vec()?),
             (CpuStorage::F32(v), DType::BF16) => CpuStorage::BF16(v.iter().map(|&x| bf16::from_f32(x)).collect()),
@@ -84,6 +108,18 @@ impl BackendStorage for CpuStorage {
 
     fn matmul(&self, rhs: &Self, d: MatmulDims) -> Result<Self> {
         let a = self.f32("matmul (lhs)")?;
+        if let CpuStorage::Packed(w) = rhs {
+            // A packed weight is a shared [N, K] read transposed: the linear layer's product.
+            if !(d.rhs_transposed && d.rhs_shared && w.n() == d.n && w.k() == d.k) {
+                return Err(Error::PackedWeight { op: "matmul (a packed weight only takes x · Wᵀ with W [N, K] shared by the batch)" });
+            }
+            let (mk, mn) = (d.m * d.k, d.m * d.n);
+            let mut c = vec![0.0f32; d.batch * mn];
+            for i in 0..d.batch {
+                packed_gemm::gemm_packed(&a[i * mk..(i + 1) * mk], d.m, w, &mut c[i * mn..(i + 1) * mn], false)?;
+            }
+            return Ok(CpuStorage::F32(c));
+        }
         // Stored bf16 weights are widened once per call; f32 is used as is.
         let widened;
         let b: &[f32] = match rhs {
@@ -182,6 +218,7 @@ impl BackendStorage for CpuStorage {
             match self {
                 CpuStorage::F32(v) => o.copy_from_slice(&v[r]),
                 CpuStorage::BF16(v) => o.iter_mut().zip(&v[r]).for_each(|(o, x)| *o = x.to_f32()),
+                CpuStorage::Packed(p) => p.row_into(id, o),
                 CpuStorage::I64(_) => return Err(Error::DType { op: "index_select_rows", expected: "f32 or bf16", found: DType::I64 }),
             }
         }
@@ -226,6 +263,7 @@ impl BackendStorage for CpuStorage {
             CpuStorage::F32(v) => CpuStorage::F32(go(v, dims, perm)),
             CpuStorage::BF16(v) => CpuStorage::BF16(go(v, dims, perm)),
             CpuStorage::I64(v) => CpuStorage::I64(go(v, dims, perm)),
+            CpuStorage::Packed(_) => return Err(Error::PackedWeight { op: "permute" }),
         })
     }
 
@@ -242,6 +280,7 @@ impl BackendStorage for CpuStorage {
             CpuStorage::F32(v) => CpuStorage::F32(go(v, row_len, start, len)),
             CpuStorage::BF16(v) => CpuStorage::BF16(go(v, row_len, start, len)),
             CpuStorage::I64(v) => CpuStorage::I64(go(v, row_len, start, len)),
+            CpuStorage::Packed(_) => return Err(Error::PackedWeight { op: "narrow" }),
         })
     }
 
