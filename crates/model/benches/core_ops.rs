@@ -51,9 +51,13 @@ fn main() {
     for (m, k, n) in gemms {
         let x = random(&[m, k], 1, 1.0);
         let w = random(&[n, k], 2, 0.02);
-        common::bench(&mut c, "gemm", &format!("{m}x{k}x{n}"), 2.0 * (m * k * n) as f64, || {
-            std::hint::black_box(x.linear(&w, None).expect("linear"));
-        });
+        // The model's linear layers hold packed weights (`Linear::load`); faer is the general path.
+        let packed = w.pack_for_linear().expect("pack");
+        for (label, weight) in [("packed", &packed), ("faer", &w)] {
+            common::bench(&mut c, "gemm", &format!("{label}_{m}x{k}x{n}"), 2.0 * (m * k * n) as f64, || {
+                std::hint::black_box(x.linear(weight, None).expect("linear"));
+            });
+        }
     }
     // Gated delta rule kernel: 16 heads, Dk = Dv = 128; ~6·Dk·Dv FLOP per token-head.
     for t in lens {
@@ -94,7 +98,7 @@ fn main() {
         let (group, name) = case.split_once('/').unwrap_or((case, ""));
         match group {
             "gemm" => {
-                let dims = name.replace('x', "_");
+                let dims = name.rsplit('_').next().unwrap_or(name).replace('x', "_");
                 vec![("numpy/OpenBLAS".into(), format!("gemm_numpy_{dims}")), ("torch".into(), format!("gemm_torch_{dims}"))]
             }
             "gdn_kernel" => vec![("torch_chunk_gated_delta_rule".into(), format!("gdn_kernel_{}", name.rsplit('T').next().unwrap_or("")))],
