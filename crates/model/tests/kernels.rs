@@ -123,6 +123,37 @@ fn delta_rule_chunked_is_accurate_under_strong_decay() {
     assert_close("strong-decay chunked state", &s.to_vec_f32().unwrap(), &rs, 1e-5);
 }
 
+/// The thread's MXCSR (SSE control and status register).
+#[cfg(target_arch = "x86_64")]
+fn mxcsr() -> u32 {
+    let mut value = 0u32;
+    // SAFETY: stmxcsr stores the 4-byte register into `value` and changes nothing else.
+    unsafe { std::arch::asm!("stmxcsr [{}]", in(reg) &mut value, options(nostack, preserves_flags)) };
+    value
+}
+
+/// The delta rule flushes denormals to zero while it runs (see `backend/cpu/delta_rule.rs`);
+/// the calling thread and every worker must get their floating-point mode back unchanged, or
+/// all later f32 code on them would silently flush too.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn delta_rule_leaves_the_floating_point_mode_as_it_was() {
+    const FLUSH_BITS: u32 = 0x8040;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    pool.install(|| {
+        let before = rayon::broadcast(|_| mxcsr() & !0x3f); // ignore the sticky exception flags
+        assert!(before.iter().all(|m| m & FLUSH_BITS == 0), "workers start in the default mode: {before:x?}");
+        let mut rng = Rng::new(9);
+        let [q, k, v, _, beta] = delta_rule_inputs(&mut rng, 130, 2, 4, 16, 8);
+        let g = t((0..130 * 4).map(|_| rng.uniform(-20.0, 0.0)).collect(), &[130, 4]);
+        for mode in [DeltaRuleMode::Recurrent, DeltaRuleMode::Chunked(64)] {
+            Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, None, mode).unwrap();
+            let after = rayon::broadcast(|_| mxcsr() & !0x3f);
+            assert_eq!(after, before, "{mode:?}: MXCSR changed on a worker");
+        }
+    });
+}
+
 #[test]
 fn attention_matches_reference_for_each_mask() {
     let mut rng = Rng::new(5);

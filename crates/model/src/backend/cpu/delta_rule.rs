@@ -5,6 +5,14 @@
 //! Two evaluations: the token recurrence (the reference, and what decode uses) and the chunked
 //! WY/UT form (transformers' `torch_chunk_gated_delta_rule`, fla's `chunk_gated_delta_rule`),
 //! which turns each chunk of C tokens into small matrix products. Heads run in parallel.
+//!
+//! **Denormals.** The decays e^{G_i−G_j} and e^{G} shrink geometrically along a chunk and the
+//! state S decays across chunks, so products of them fall below f32's normal range (1.2e-38)
+//! routinely; x86 cores compute each such denormal operand or result through a microcode assist
+//! (~100× slower), which made this kernel 3–4× slower inside a real layer than on benign inputs.
+//! Each head therefore runs with denormal results flushed to zero and denormal inputs read as zero
+//! ([`flushing_denormals`]). Only values below 1.2e-38 change (to 0), against outputs and states of
+//! order 1e-3…1e2 and a 1e-4 tolerance, which is why PyTorch's own answer is matched as before.
 
 use super::gemm::matmul_f32;
 use crate::backend::DeltaRuleDims;
@@ -18,6 +26,22 @@ struct HeadInputs {
     v: Vec<f32>,
     g: Vec<f32>,
     beta: Vec<f32>,
+}
+
+/// Runs `f` on this thread with f32/f64 denormal results flushed to zero and denormal inputs read
+/// as zero, and puts the thread's floating-point mode back as it was afterwards.
+#[cfg(any(target_arch = "x86", target_arch = "x86_64", target_arch = "aarch64"))]
+fn flushing_denormals<T>(f: impl FnOnce() -> T) -> T {
+    // SAFETY: the mode only changes how values below the normal range compute (to 0), and it is
+    // restored when `f` returns (or unwinds: the crate's guard restores it on drop). Code inside
+    // `f` never depends on denormal results.
+    unsafe { no_denormals::no_denormals(f) }
+}
+
+/// Elsewhere the floating-point mode is left alone.
+#[cfg(not(any(target_arch = "x86", target_arch = "x86_64", target_arch = "aarch64")))]
+fn flushing_denormals<T>(f: impl FnOnce() -> T) -> T {
+    f()
 }
 
 fn gather_head(q: &[f32], k: &[f32], v: &[f32], g: &[f32], beta: &[f32], d: &DeltaRuleDims, h: usize) -> HeadInputs {
@@ -177,10 +201,10 @@ pub(crate) fn gated_delta_rule(
                 Some(st) => st[h * state_len..(h + 1) * state_len].to_vec(),
                 None => vec![0.0f32; state_len],
             };
-            let o = match chunk {
+            let o = flushing_denormals(|| match chunk {
                 Some(c) if c > 0 => chunked_head(&hi, &mut s, d.k_dim, d.v_dim, c),
                 _ => recurrent_head(&hi, &mut s, d.k_dim, d.v_dim),
-            };
+            });
             (o, s)
         })
         .collect();
