@@ -429,9 +429,12 @@ def main() -> None:
 
     stages = ["preprocess", "vision", "prefix"] + [f"step_{k}" for k in range(STEPS)] + ["post", "total"]
     best = {s: round(min(run[s] for run in runs), 3) for s in stages}
+    # The state and stats go back too, so the Rust side renders the same state bins (and the same
+    # prompt length) as this run.
     print(json.dumps({"threads": args.threads, "repeats": args.repeats, "prompt_len": prompt_len,
                       "stages_ms": best, "peak_rss_mb": round(peak_rss_mb(), 1),
-                      "torch": torch.__version__}), flush=True)
+                      "torch": torch.__version__, "state": [float(x) for x in obs.state],
+                      "stats": policy.stats}), flush=True)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,11 @@
 //! `internvla`: the command line of the InternVLA-A1.5 runtime. One file per subcommand.
 use clap::{Parser, Subcommand};
 
+/// mimalloc keeps freed pages for reuse; glibc hands large blocks back to the OS and every
+/// activation of a 2B-shaped forward then page-faults fresh memory (5-15% of a forward).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 mod commands;
 mod images;
 mod io;

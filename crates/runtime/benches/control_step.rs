@@ -17,6 +17,10 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
+/// The allocator the CLI runs with, so the numbers are the CLI's.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
@@ -88,7 +92,15 @@ fn main() {
     let preprocessor = Preprocessor::new(PreprocessorConfig::qwen35()).expect("processor");
     let prompts = PromptBuilder::from_dir(tiny.join("vlm")).expect("tokenizer").with_image_tokens(64);
     let emb = Embodiment::from_path(&tiny.join("embodiment.toml")).expect("embodiment");
-    let stats = Stats::from_path(&tiny.join("stats.json")).expect("stats");
+    // With a baseline, its stats and state: the same state bins, so the same prompt on both sides.
+    let stats = match base.as_ref().map(|b| b["stats"].to_string()) {
+        Some(json) => Stats::from_json(&json).expect("baseline stats"),
+        None => Stats::from_path(&tiny.join("stats.json")).expect("stats"),
+    };
+    let state: Vec<f32> = match base.as_ref().and_then(|b| b["state"].as_array()) {
+        Some(values) => values.iter().map(|v| v.as_f64().expect("baseline state value") as f32).collect(),
+        None => (0..14).map(|i| 0.05 * i as f32 - 0.3).collect(),
+    };
     let map = StateActionMap::new(emb, &stats, 32, 32).expect("map");
     let tokens = ImageTokenIds { image_pad: vlm.image_token_id, video_pad: vlm.video_token_id, vision_start: vlm.vision_start_token_id, vision_end: vlm.vision_end_token_id };
     let policy = Policy::from_parts(PolicyParts { model, visual, preprocessor, prompts, tokens, map, options: PolicyOptions::default(), bundle_hash: "synthetic-2b".into() });
@@ -97,7 +109,7 @@ fn main() {
     let mut frame = |name: &str| RgbImage::new(name, 224, 224, (0..224 * 224 * 3).map(|_| (rng.next_u64() % 256) as u8).collect()).expect("frame");
     let obs = Observation {
         views: vec![("cam_high".into(), frame("cam_high")), ("cam_left_wrist".into(), frame("cam_left_wrist"))],
-        state: (0..14).map(|i| 0.05 * i as f32 - 0.3).collect(),
+        state,
         task: "pick up the red cube and place it in the bowl".into(),
         control_mode: None,
         stamp_ns: None,

@@ -4,6 +4,11 @@
 #![allow(dead_code)]
 
 use criterion::{Criterion, Throughput};
+
+/// The allocator the CLI runs with, so the numbers are the CLI's.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Mutex;
