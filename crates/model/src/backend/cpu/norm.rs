@@ -59,19 +59,34 @@ pub(crate) fn gated_rms_norm(x: &[f32], gate: &[f32], weight: &[f32], eps: f32, 
 
 /// Softmax of one row in place; a row with no finite entry (all keys hidden) becomes zeros.
 pub(crate) fn softmax_in_place(row: &mut [f32]) {
-    let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    // The max and the sum are kept in LANES partial results (combined at the end) so that both
+    // loops vectorise: one running f32 total would chain every add on the previous one.
+    const LANES: usize = 16;
+    let mut maxes = [f32::NEG_INFINITY; LANES];
+    let mut chunks = row.chunks_exact(LANES);
+    for chunk in &mut chunks {
+        maxes.iter_mut().zip(chunk).for_each(|(m, &x)| *m = m.max(x));
+    }
+    let max = chunks.remainder().iter().chain(&maxes).copied().fold(f32::NEG_INFINITY, f32::max);
     if max == f32::NEG_INFINITY {
         row.fill(0.0);
         return;
     }
-    let mut sum = 0.0f32;
+    let mut sums = [0.0f32; LANES];
     fastmath::dispatch(|| {
-        for v in row.iter_mut() {
+        let mut chunks = row.chunks_exact_mut(LANES);
+        for chunk in &mut chunks {
+            for (v, s) in chunk.iter_mut().zip(sums.iter_mut()) {
+                *v = fastmath::exp(*v - max);
+                *s += *v;
+            }
+        }
+        for (v, s) in chunks.into_remainder().iter_mut().zip(sums.iter_mut()) {
             *v = fastmath::exp(*v - max);
-            sum += *v;
+            *s += *v;
         }
     });
-    let inv = 1.0 / sum;
+    let inv = 1.0 / sums.iter().sum::<f32>();
     row.iter_mut().for_each(|v| *v *= inv);
 }
 
