@@ -333,7 +333,7 @@ impl Tensor {
     /// per-token tables cos, sin [tokens, rotary_dim].
     pub fn rope(&self, cos: &Tensor, sin: &Tensor, rotary_dim: usize) -> Result<Tensor> {
         let [t, h, d] = *self.dims() else { shape_err!("rope input must be [tokens, heads, head_dim], got {}", self.shape) };
-        if rotary_dim > d || rotary_dim % 2 != 0 {
+        if rotary_dim > d || !rotary_dim.is_multiple_of(2) {
             shape_err!("rope: rotary_dim {rotary_dim} must be even and ≤ head_dim {d}");
         }
         if cos.dims() != [t, rotary_dim] || sin.dims() != [t, rotary_dim] {

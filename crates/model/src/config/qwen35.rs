@@ -342,13 +342,13 @@ impl TextModelConfig {
             ("linear_conv_kernel_dim", c.linear_conv_kernel_dim),
             ],
         )?;
-        if c.num_attention_heads % c.num_key_value_heads != 0 {
+        if !c.num_attention_heads.is_multiple_of(c.num_key_value_heads) {
             return Err(bad(format!(
                 "num_attention_heads ({}) must be a multiple of num_key_value_heads ({})",
                 c.num_attention_heads, c.num_key_value_heads
             )));
         }
-        if c.linear_num_value_heads % c.linear_num_key_heads != 0 {
+        if !c.linear_num_value_heads.is_multiple_of(c.linear_num_key_heads) {
             return Err(bad(format!(
                 "linear_num_value_heads ({}) must be a multiple of linear_num_key_heads ({})",
                 c.linear_num_value_heads, c.linear_num_key_heads
@@ -383,7 +383,7 @@ impl TextModelConfig {
         let rope_theta = rp.rope_theta.or(c.rope_theta).unwrap_or(10000.0);
         let factor = rp.partial_rotary_factor.or(c.partial_rotary_factor).unwrap_or(0.25);
         let rotary_dim = (c.head_dim as f64 * factor) as usize;
-        if rotary_dim == 0 || rotary_dim % 2 != 0 || rotary_dim > c.head_dim {
+        if rotary_dim == 0 || !rotary_dim.is_multiple_of(2) || rotary_dim > c.head_dim {
             return Err(bad(format!(
                 "partial_rotary_factor {factor} × head_dim {} gives rotary dim {rotary_dim}: it must be even, positive and ≤ head_dim",
                 c.head_dim

@@ -129,7 +129,7 @@ impl A15Config {
             ("action_expert_hidden_size", c.action_expert_hidden_size),
             ],
         )?;
-        if c.action_expert_hidden_size % 2 != 0 {
+        if !c.action_expert_hidden_size.is_multiple_of(2) {
             return Err(bad(format!("action_expert_hidden_size {} must be even (sin/cos time embedding)", c.action_expert_hidden_size)));
         }
         Ok(c)

@@ -334,7 +334,7 @@ pub fn check_config(cfg: &Qwen35VisionConfig) -> Result<()> {
     if cfg.in_channels != 3 {
         return bad(format!("in_channels is {}, expected 3 (RGB)", cfg.in_channels));
     }
-    if cfg.num_heads == 0 || cfg.hidden_size % cfg.num_heads != 0 || (cfg.hidden_size / cfg.num_heads) % 4 != 0 {
+    if cfg.num_heads == 0 || !cfg.hidden_size.is_multiple_of(cfg.num_heads) || !(cfg.hidden_size / cfg.num_heads).is_multiple_of(4) {
         return bad(format!(
             "hidden_size {} / num_heads {} must give a head dim that is a multiple of 4 (axial rotary)",
             cfg.hidden_size, cfg.num_heads

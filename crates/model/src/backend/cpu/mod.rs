@@ -48,7 +48,7 @@ impl CpuStorage {
     }
 }
 
-fn cpu<'a>(s: &'a Storage) -> &'a CpuStorage {
+fn cpu(s: &Storage) -> &CpuStorage {
     match s {
         Storage::Cpu(c) => c,
     }

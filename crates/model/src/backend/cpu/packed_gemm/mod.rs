@@ -50,7 +50,7 @@ const PARALLEL_MIN_MACS: usize = 1 << 18;
 const MR_MAX: usize = 8;
 #[cfg(target_arch = "x86_64")]
 const _: () = assert!(avx512::MR <= MR_MAX && avx2::MR <= MR_MAX);
-const _: () = assert!(scalar::MR <= MR_MAX && NR % 16 == 0);
+const _: () = assert!(scalar::MR <= MR_MAX && NR.is_multiple_of(16));
 
 /// Which micro-kernel computes the tiles.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
