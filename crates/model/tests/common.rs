@@ -31,3 +31,8 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f32], tol: f32) {
     let d = max_abs_diff(got, want);
     assert!(d <= tol, "{what}: max |Δ| = {d:.3e} > {tol:.1e}");
 }
+
+/// A CPU f32 tensor of `shape` holding `data` (test inputs are well-formed).
+pub fn cpu_tensor(data: Vec<f32>, shape: &[usize]) -> internvla_model::Tensor {
+    internvla_model::Tensor::from_f32(data, shape.to_vec(), &internvla_model::Device::Cpu).expect("test tensor")
+}

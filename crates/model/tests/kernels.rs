@@ -9,9 +9,7 @@ use internvla_model::{AttentionMask, DeltaRuleMode, Device, Tensor};
 
 const CPU: Device = Device::Cpu;
 
-fn t(data: Vec<f32>, shape: &[usize]) -> Tensor {
-    Tensor::from_f32(data, shape.to_vec(), &CPU).unwrap()
-}
+use common::cpu_tensor as t;
 
 #[test]
 fn linear_and_matmul_match_reference() {

@@ -12,9 +12,7 @@ use internvla_model::{DType, Device, Error, Tensor};
 
 const CPU: Device = Device::Cpu;
 
-fn t(data: Vec<f32>, shape: &[usize]) -> Tensor {
-    Tensor::from_f32(data, shape.to_vec(), &CPU).unwrap()
-}
+use common::cpu_tensor as t;
 
 #[test]
 fn packed_linear_matches_reference_and_faer() {
