@@ -153,21 +153,17 @@ impl Tensor {
         }
         let m = self.shape.rows();
         let (x, w) = same_device("linear", self, weight)?;
-        let y = x.matmul(w, MatmulDims { batch: 1, m, k, n, rhs_transposed: true, rhs_shared: true })?;
+        let b = match bias {
+            Some(b) if b.dims() != [n] => shape_err!("linear bias must be [{n}], got {}", b.shape),
+            Some(b) => Some(same_device("linear (bias)", self, b)?.1),
+            None => None,
+        };
+        let y = x.linear(w, b, MatmulDims { batch: 1, m, k, n, rhs_transposed: true, rhs_shared: true })?;
         let mut dims = self.dims().to_vec();
         if let Some(last) = dims.last_mut() {
             *last = n;
         }
-        let y = self.wrap(dims, y);
-        match bias {
-            Some(b) => {
-                if b.dims() != [n] {
-                    shape_err!("linear bias must be [{n}], got {}", b.shape);
-                }
-                y.add(b)
-            }
-            None => Ok(y),
-        }
+        Ok(self.wrap(dims, y))
     }
 
     /// This Linear weight [N, K] (f32 or bf16) repacked into the panel layout of the CPU GEMM

@@ -140,6 +140,8 @@ pub(crate) trait BackendStorage: Sized {
     fn to_i64_vec(&self) -> Result<Vec<i64>>;
     fn to_dtype(&self, dtype: DType) -> Result<Self>;
     fn matmul(&self, rhs: &Self, dims: MatmulDims) -> Result<Self>;
+    /// x · Wᵀ (+ bias) for a shared weight W [N, K] (`dims.batch` = 1, `rhs_transposed`).
+    fn linear(&self, weight: &Self, bias: Option<&Self>, dims: MatmulDims) -> Result<Self>;
     fn unary(&self, op: UnaryOp) -> Result<Self>;
     /// `rhs` has `rhs_len` elements and repeats over `self` (whose length is a multiple).
     fn binary(&self, rhs: &Self, op: BinaryOp) -> Result<Self>;

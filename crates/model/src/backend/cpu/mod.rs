@@ -143,6 +143,34 @@ impl BackendStorage for CpuStorage {
         Ok(CpuStorage::F32(c))
     }
 
+    fn linear(&self, weight: &Self, bias: Option<&Self>, d: MatmulDims) -> Result<Self> {
+        let bias = bias.map(|b| b.f32("linear (bias)")).transpose()?;
+        if let (CpuStorage::Packed(w), Some(b)) = (weight, bias) {
+            // The output starts as the bias rows and the products accumulate onto it (torch's
+            // addmm order): no second pass over a fresh tensor.
+            if w.n() != d.n || w.k() != d.k || b.len() != d.n {
+                return Err(Error::Shape(format!("linear: weight [{}, {}], bias {} for [{}, {}]", w.n(), w.k(), b.len(), d.n, d.k)));
+            }
+            let mut c = Vec::with_capacity(d.m * d.n);
+            for _ in 0..d.m {
+                c.extend_from_slice(b);
+            }
+            packed_gemm::gemm_packed(self.f32("linear (input)")?, d.m, w, &mut c, true)?;
+            return Ok(CpuStorage::F32(c));
+        }
+        let mut y = self.matmul(weight, d)?;
+        if let (Some(b), CpuStorage::F32(c)) = (bias, &mut y) {
+            // In place on the product just made (same rounding as adding it afterwards).
+            let add = |row: &mut [f32]| row.iter_mut().zip(b).for_each(|(o, &b)| *o += b);
+            if c.len() >= 1 << 16 {
+                c.par_chunks_mut(d.n.max(1)).for_each(add);
+            } else {
+                c.chunks_mut(d.n.max(1)).for_each(add);
+            }
+        }
+        Ok(y)
+    }
+
     fn unary(&self, op: UnaryOp) -> Result<Self> {
         Ok(CpuStorage::F32(elementwise::unary(self.f32("unary")?, op)))
     }
