@@ -237,10 +237,8 @@ pub struct Qwen35Config {
 impl Qwen35Config {
     /// Reads `config.json` from a checkpoint directory (or the file itself).
     pub fn from_path(path: impl AsRef<Path>) -> Result<Self> {
-        let path = path.as_ref();
-        let file = if path.is_dir() { path.join("config.json") } else { path.to_path_buf() };
-        let text = std::fs::read_to_string(&file).map_err(|e| Error::io(&file, e))?;
-        Self::from_json(&text, &file.display().to_string())
+        let (text, origin) = crate::config::read_config_json(path.as_ref())?;
+        Self::from_json(&text, &origin)
     }
 
     /// Parses config JSON; `origin` names the source in errors.

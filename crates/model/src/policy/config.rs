@@ -102,10 +102,8 @@ pub struct A15Config {
 impl A15Config {
     /// Reads `config.json` from a bundle directory (or the file itself).
     pub fn from_path(path: impl AsRef<Path>) -> Result<Self> {
-        let path = path.as_ref();
-        let file = if path.is_dir() { path.join("config.json") } else { path.to_path_buf() };
-        let text = std::fs::read_to_string(&file).map_err(|e| Error::io(&file, e))?;
-        Self::from_json(&text, &file.display().to_string())
+        let (text, origin) = crate::config::read_config_json(path.as_ref())?;
+        Self::from_json(&text, &origin)
     }
 
     /// Parses and checks the policy config.
@@ -121,12 +119,12 @@ impl A15Config {
         crate::config::require_positive(
             origin,
             &[
-            ("chunk_size", c.chunk_size),
-            ("max_action_dim", c.max_action_dim),
-            ("max_state_dim", c.max_state_dim),
-            ("num_inference_steps", c.num_inference_steps),
-            ("num_learnable_tokens", c.num_learnable_tokens),
-            ("action_expert_hidden_size", c.action_expert_hidden_size),
+                ("chunk_size", c.chunk_size),
+                ("max_action_dim", c.max_action_dim),
+                ("max_state_dim", c.max_state_dim),
+                ("num_inference_steps", c.num_inference_steps),
+                ("num_learnable_tokens", c.num_learnable_tokens),
+                ("action_expert_hidden_size", c.action_expert_hidden_size),
             ],
         )?;
         if !c.action_expert_hidden_size.is_multiple_of(2) {
