@@ -6,6 +6,16 @@ use npyz::WriterBuilder;
 use std::io::Write;
 use std::path::Path;
 
+/// Parses a comma-separated list ("1, 2,3"; empty items skipped); `bad(item)` is the error for an
+/// item that does not parse.
+pub fn parse_comma_list<T>(s: &str, bad: impl Fn(&str) -> String) -> Result<Vec<T>>
+where
+    T: std::str::FromStr,
+    T::Err: std::error::Error + Send + Sync + 'static,
+{
+    s.split(',').map(str::trim).filter(|t| !t.is_empty()).map(|t| t.parse::<T>().with_context(|| bad(t))).collect()
+}
+
 /// One named array to write.
 pub enum Array<'a> {
     /// f32 data with its shape.

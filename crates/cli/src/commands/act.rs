@@ -89,12 +89,7 @@ pub struct Args {
 }
 
 fn parse_state(s: &str) -> Result<Vec<f32>> {
-    let v = s
-        .split(',')
-        .map(str::trim)
-        .filter(|t| !t.is_empty())
-        .map(|t| t.parse::<f32>().with_context(|| format!("state value '{t}' is not a number")))
-        .collect::<Result<Vec<_>>>()?;
+    let v: Vec<f32> = crate::io::parse_comma_list(s, |t| format!("state value '{t}' is not a number"))?;
     if v.is_empty() {
         bail!("--state is empty");
     }

@@ -64,12 +64,7 @@ pub struct Args {
 
 /// Parses "1,2,3" (spaces allowed) into ids.
 pub fn parse_ids(s: &str) -> Result<Vec<u32>> {
-    let ids = s
-        .split(',')
-        .map(str::trim)
-        .filter(|t| !t.is_empty())
-        .map(|t| t.parse::<u32>().with_context(|| format!("token id '{t}' is not a non-negative integer")))
-        .collect::<Result<Vec<_>>>()?;
+    let ids: Vec<u32> = crate::io::parse_comma_list(s, |t| format!("token id '{t}' is not a non-negative integer"))?;
     if ids.is_empty() {
         bail!("--ids is empty: give at least one token id");
     }
