@@ -23,7 +23,6 @@ Run this file directly (`python python/training/tests/test_act_cli.py`) to exerc
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -142,15 +141,6 @@ class Reference:
     def state_arg(self, state=None) -> str:
         values = self.state if state is None else state
         return ",".join(repr(float(v)) for v in values)
-
-
-@pytest.fixture(scope="module")
-def internvla_bin() -> str:
-    path = os.environ.get("INTERNVLA_BIN")
-    if not path:
-        pytest.skip("INTERNVLA_BIN is not set (path to the built `internvla` binary; scripts/test.sh sets it)")
-    assert Path(path).is_file(), f"INTERNVLA_BIN={path} does not exist; build it with `cargo build -p internvla-cli`"
-    return path
 
 
 @pytest.fixture(scope="module")

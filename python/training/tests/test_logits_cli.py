@@ -16,7 +16,6 @@ Run this file directly (`python python/training/tests/test_logits_cli.py`) to ex
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import tempfile
@@ -120,15 +119,6 @@ class Reference:
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> Reference:
     return Reference(tmp_path_factory.mktemp("qwen35"))
-
-
-@pytest.fixture(scope="module")
-def internvla_bin() -> str:
-    path = os.environ.get("INTERNVLA_BIN")
-    if not path:
-        pytest.skip("INTERNVLA_BIN is not set (path to the built `internvla` binary; scripts/test.sh sets it)")
-    assert Path(path).is_file(), f"INTERNVLA_BIN={path} does not exist; build it with `cargo build -p internvla-cli`"
-    return path
 
 
 def run_cli(binary: str, model_dir: Path, ids: str, out: Path, decode: int | None) -> subprocess.CompletedProcess:

@@ -18,7 +18,6 @@ The binary is $INTERNVLA_BIN (scripts/test.sh sets it); the tests skip only when
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -155,15 +154,6 @@ class Reference:
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> Reference:
     return Reference(tmp_path_factory.mktemp("vision_cli"))
-
-
-@pytest.fixture(scope="module")
-def internvla_bin() -> str:
-    path = os.environ.get("INTERNVLA_BIN")
-    if not path:
-        pytest.skip("INTERNVLA_BIN is not set (path to the built `internvla` binary; scripts/test.sh sets it)")
-    assert Path(path).is_file(), f"INTERNVLA_BIN={path} does not exist; build it with `cargo build -p internvla-cli`"
-    return path
 
 
 def run_cli(binary: str, ref: Reference, out: Path, extra: list[str], images=None) -> subprocess.CompletedProcess:
