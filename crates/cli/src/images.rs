@@ -4,7 +4,9 @@
 
 use anyhow::{bail, Context, Result};
 use internvla_model::config::Qwen35VisionConfig;
-use internvla_model::vision::{resize_with_pad, ImagePatches, Preprocessor, PreprocessorConfig, RgbImage};
+use internvla_model::vision::{
+    resize_with_pad, ImagePatches, Preprocessor, PreprocessorConfig, RgbImage,
+};
 use std::path::{Path, PathBuf};
 
 /// Which transformers backend the bicubic resize reproduces.
@@ -30,14 +32,23 @@ pub struct ImageOptions<'a> {
 }
 
 /// Reads the processor config and checks it agrees with the tower.
-fn processor(model: &Path, explicit: Option<&Path>, vision: &Qwen35VisionConfig) -> Result<Preprocessor> {
-    let path = explicit.map(Path::to_path_buf).unwrap_or_else(|| model.join("preprocessor_config.json"));
+fn processor(
+    model: &Path,
+    explicit: Option<&Path>,
+    vision: &Qwen35VisionConfig,
+) -> Result<Preprocessor> {
+    let path = explicit
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| model.join("preprocessor_config.json"));
     let cfg = if path.exists() {
         PreprocessorConfig::from_file(&path)?
     } else if explicit.is_some() {
         bail!("{}: no such preprocessor config", path.display());
     } else {
-        eprintln!("note: {} not found; using the Qwen3.5 processor defaults with the tower's patch sizes", path.display());
+        eprintln!(
+            "note: {} not found; using the Qwen3.5 processor defaults with the tower's patch sizes",
+            path.display()
+        );
         PreprocessorConfig {
             patch_size: vision.patch_size,
             temporal_patch_size: vision.temporal_patch_size,
@@ -64,7 +75,11 @@ fn processor(model: &Path, explicit: Option<&Path>, vision: &Qwen35VisionConfig)
 }
 
 /// Decodes and preprocesses every `--image`.
-pub fn load(model: &Path, vision: &Qwen35VisionConfig, opts: &ImageOptions<'_>) -> Result<Vec<ImagePatches>> {
+pub fn load(
+    model: &Path,
+    vision: &Qwen35VisionConfig,
+    opts: &ImageOptions<'_>,
+) -> Result<Vec<ImagePatches>> {
     let proc = processor(model, opts.preprocessor, vision)?;
     opts.paths
         .iter()
@@ -72,9 +87,13 @@ pub fn load(model: &Path, vision: &Qwen35VisionConfig, opts: &ImageOptions<'_>) 
             let img = RgbImage::open(p)?;
             let patches = match (opts.resize, opts.pad_to) {
                 (ResizeArg::Float, None) => proc.preprocess_float(&img.to_float())?,
-                (ResizeArg::Float, Some(side)) => proc.preprocess_float(&resize_with_pad(&img.to_float(), side, side)?)?,
+                (ResizeArg::Float, Some(side)) => {
+                    proc.preprocess_float(&resize_with_pad(&img.to_float(), side, side)?)?
+                }
                 (ResizeArg::Pil, None) => proc.preprocess_pil(&img)?,
-                (ResizeArg::Pil, Some(_)) => bail!("--pad-to runs on floats; use it with --image-resize float"),
+                (ResizeArg::Pil, Some(_)) => {
+                    bail!("--pad-to runs on floats; use it with --image-resize float")
+                }
             };
             Ok(patches)
         })

@@ -11,7 +11,11 @@ mod images;
 mod io;
 
 #[derive(Parser)]
-#[command(name = "internvla", version, about = "InternVLA-A1.5 inference runtime")]
+#[command(
+    name = "internvla",
+    version,
+    about = "InternVLA-A1.5 inference runtime"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -29,7 +29,15 @@ fn fails(model: &Path, ids: &str, images: &[&Path], extra: &[&str], needles: &[&
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out.safetensors");
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_internvla"));
-    cmd.args(["logits", "--model", model.to_str().unwrap(), "--ids", ids, "--out", out.to_str().unwrap()]);
+    cmd.args([
+        "logits",
+        "--model",
+        model.to_str().unwrap(),
+        "--ids",
+        ids,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     for i in images {
         cmd.args(["--image", i.to_str().unwrap()]);
     }
@@ -52,31 +60,78 @@ fn each_bad_image_input_is_a_clear_error() {
     // Corrupt and missing files.
     let junk = d.join("junk.png");
     std::fs::write(&junk, b"\x89PNG\r\n\x1a\nnot a png").unwrap();
-    fails(&m, &ids(2), &[&junk, &b], &[], &["junk.png", "cannot decode"]);
+    fails(
+        &m,
+        &ids(2),
+        &[&junk, &b],
+        &[],
+        &["junk.png", "cannot decode"],
+    );
     let empty = d.join("empty.jpg");
     std::fs::write(&empty, b"").unwrap();
     fails(&m, &ids(1), &[&empty], &[], &["empty.jpg", "cannot decode"]);
-    fails(&m, &ids(1), &[&d.join("missing.png")], &[], &["missing.png"]);
+    fails(
+        &m,
+        &ids(1),
+        &[&d.join("missing.png")],
+        &[],
+        &["missing.png"],
+    );
     // More images than placeholder blocks, and the reverse.
-    fails(&m, &ids(1), &[&a, &b], &[], &["1 image block", "2 image(s)"]);
+    fails(
+        &m,
+        &ids(1),
+        &[&a, &b],
+        &[],
+        &["1 image block", "2 image(s)"],
+    );
     fails(&m, &ids(2), &[&a], &[], &["2 image block", "1 image(s)"]);
     // Aspect ratio above 200.
     let wide = png(d, "wide.png", 1, 250);
-    fails(&m, &ids(1), &[&wide], &[], &["wide.png", "aspect ratio", "200"]);
+    fails(
+        &m,
+        &ids(1),
+        &[&wide],
+        &[],
+        &["wide.png", "aspect ratio", "200"],
+    );
     // Smaller than one merge block (a processor with no pixel floor keeps 3x3 → 0x0).
     let cfg = d.join("preprocessor_config.json");
-    std::fs::write(&cfg, r#"{"patch_size": 4, "temporal_patch_size": 2, "merge_size": 2, "image_mean": [0.5,0.5,0.5],
-        "image_std": [0.5,0.5,0.5], "size": {"shortest_edge": 0, "longest_edge": 100000}}"#).unwrap();
+    std::fs::write(
+        &cfg,
+        r#"{"patch_size": 4, "temporal_patch_size": 2, "merge_size": 2, "image_mean": [0.5,0.5,0.5],
+        "image_std": [0.5,0.5,0.5], "size": {"shortest_edge": 0, "longest_edge": 100000}}"#,
+    )
+    .unwrap();
     let tiny = png(d, "tiny.png", 3, 3);
-    fails(&m, &ids(1), &[&tiny], &["--preprocessor", cfg.to_str().unwrap()], &["tiny.png", "smaller than one merge block", "8"]);
+    fails(
+        &m,
+        &ids(1),
+        &[&tiny],
+        &["--preprocessor", cfg.to_str().unwrap()],
+        &["tiny.png", "smaller than one merge block", "8"],
+    );
     // A processor whose patches do not fit the tower.
     let cfg16 = d.join("p16.json");
     std::fs::write(&cfg16, r#"{"patch_size": 16, "merge_size": 2, "image_mean": [0.5,0.5,0.5], "image_std": [0.5,0.5,0.5]}"#).unwrap();
-    fails(&m, &ids(1), &[&a], &["--preprocessor", cfg16.to_str().unwrap()], &["patch 16", "4"]);
+    fails(
+        &m,
+        &ids(1),
+        &[&a],
+        &["--preprocessor", cfg16.to_str().unwrap()],
+        &["patch 16", "4"],
+    );
     // --pad-to is a float-path step.
-    fails(&m, &ids(1), &[&a], &["--image-resize", "pil", "--pad-to", "32"], &["--pad-to"]);
+    fails(
+        &m,
+        &ids(1),
+        &[&a],
+        &["--image-resize", "pil", "--pad-to", "32"],
+        &["--pad-to"],
+    );
     // Images for a text-only checkpoint.
-    let text_only = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/qwen35/tiny_causal_bf16");
+    let text_only = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures/qwen35/tiny_causal_bf16");
     fails(&text_only, &ids(1), &[&a], &[], &["vision_config"]);
 }
 
@@ -87,8 +142,23 @@ fn two_images_run_and_write_positions() {
     let (a, b) = (png(d, "a.png", 21, 15), png(d, "b.png", 13, 35));
     let out = d.join("out.safetensors");
     let o = Command::new(env!("CARGO_BIN_EXE_internvla"))
-        .args(["logits", "--model", vlm().to_str().unwrap(), "--ids", &ids(2), "--decode", "2", "--out", out.to_str().unwrap()])
-        .args(["--image", a.to_str().unwrap(), "--image", b.to_str().unwrap()])
+        .args([
+            "logits",
+            "--model",
+            vlm().to_str().unwrap(),
+            "--ids",
+            &ids(2),
+            "--decode",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .args([
+            "--image",
+            a.to_str().unwrap(),
+            "--image",
+            b.to_str().unwrap(),
+        ])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

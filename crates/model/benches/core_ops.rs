@@ -8,7 +8,9 @@ mod common;
 
 use criterion::Criterion;
 use internvla_model::config::{Qwen35Config, TextModelConfig};
-use internvla_model::qwen35::{GatedAttention, GatedDeltaNet, MultimodalRope, Positions, RopeFrequencies};
+use internvla_model::qwen35::{
+    GatedAttention, GatedDeltaNet, MultimodalRope, Positions, RopeFrequencies,
+};
 use internvla_model::weights::{synthetic, WeightDTypePolicy};
 use internvla_model::{DeltaRuleMode, Device, Tensor};
 
@@ -19,7 +21,9 @@ fn random(shape: &[usize], seed: u64, scale: f32) -> Tensor {
     let n: usize = shape.iter().product();
     let data = (0..n)
         .map(|_| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((s >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 2.0 * scale
         })
         .collect();
@@ -31,21 +35,36 @@ fn config_2b() -> TextModelConfig {
         "num_hidden_layers": 4, "num_attention_heads": 8, "num_key_value_heads": 2, "head_dim": 256,
         "linear_num_key_heads": 16, "linear_num_value_heads": 16, "linear_key_head_dim": 128, "linear_value_head_dim": 128,
         "rope_parameters": {"rope_type": "default", "rope_theta": 1e7, "partial_rotary_factor": 0.25, "mrope_section": [11, 11, 10]}}"#;
-    Qwen35Config::from_json(json, "2B shapes").and_then(|c| c.text("2B shapes")).expect("2B config")
+    Qwen35Config::from_json(json, "2B shapes")
+        .and_then(|c| c.text("2B shapes"))
+        .expect("2B config")
 }
 
 fn main() {
-    let gemms = [(100usize, 2048usize, 6144usize), (612, 2048, 6144), (100, 1024, 3072)];
+    let gemms = [
+        (100usize, 2048usize, 6144usize),
+        (612, 2048, 6144),
+        (100, 1024, 3072),
+    ];
     let lens = [100usize, 612];
-    let mut args = vec!["--threads".to_string(), rayon::current_num_threads().to_string()];
+    let mut args = vec![
+        "--threads".to_string(),
+        rayon::current_num_threads().to_string(),
+    ];
     for (m, k, n) in gemms {
         args.extend(["--gemm".into(), format!("{m},{k},{n}")]);
     }
     for t in lens {
-        args.extend(["--gdn-kernel".into(), t.to_string(), "--gdn-layer".into(), t.to_string()]);
+        args.extend([
+            "--gdn-kernel".into(),
+            t.to_string(),
+            "--gdn-layer".into(),
+            t.to_string(),
+        ]);
     }
     args.extend(["--attn-layer".into(), "612".into()]);
-    let baseline: std::collections::BTreeMap<String, f64> = common::baselines("bench_baselines.py", &args);
+    let baseline: std::collections::BTreeMap<String, f64> =
+        common::baselines("bench_baselines.py", &args);
 
     let mut c = Criterion::default().configure_from_args();
     for (m, k, n) in gemms {
@@ -54,41 +73,77 @@ fn main() {
         // The model's linear layers hold packed weights (`Linear::load`); faer is the general path.
         let packed = w.pack_for_linear().expect("pack");
         for (label, weight) in [("packed", &packed), ("faer", &w)] {
-            common::bench(&mut c, "gemm", &format!("{label}_{m}x{k}x{n}"), 2.0 * (m * k * n) as f64, || {
-                std::hint::black_box(x.linear(weight, None).expect("linear"));
-            });
+            common::bench(
+                &mut c,
+                "gemm",
+                &format!("{label}_{m}x{k}x{n}"),
+                2.0 * (m * k * n) as f64,
+                || {
+                    std::hint::black_box(x.linear(weight, None).expect("linear"));
+                },
+            );
         }
     }
     // Gated delta rule kernel: 16 heads, Dk = Dv = 128; ~6·Dk·Dv FLOP per token-head.
     for t in lens {
-        let q = random(&[t, 16, 128], 3, 1.0).l2_norm(1e-6).and_then(|q| q.affine(1.0 / 128f32.sqrt(), 0.0)).expect("q");
+        let q = random(&[t, 16, 128], 3, 1.0)
+            .l2_norm(1e-6)
+            .and_then(|q| q.affine(1.0 / 128f32.sqrt(), 0.0))
+            .expect("q");
         let k = random(&[t, 16, 128], 4, 1.0).l2_norm(1e-6).expect("k");
         let v = random(&[t, 16, 128], 5, 1.0);
         let g = random(&[t, 16], 6, 1.0).affine(1.0, -1.0).expect("g");
         let beta = random(&[t, 16], 7, 0.5).affine(1.0, 0.5).expect("beta");
         let flops = 6.0 * (t * 16 * 128 * 128) as f64;
-        for (label, mode) in [("chunked", DeltaRuleMode::Chunked(64)), ("recurrent", DeltaRuleMode::Recurrent)] {
-            common::bench(&mut c, "gdn_kernel", &format!("{label}_T{t}"), flops, || {
-                std::hint::black_box(Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, None, mode).expect("rule"));
-            });
+        for (label, mode) in [
+            ("chunked", DeltaRuleMode::Chunked(64)),
+            ("recurrent", DeltaRuleMode::Recurrent),
+        ] {
+            common::bench(
+                &mut c,
+                "gdn_kernel",
+                &format!("{label}_T{t}"),
+                flops,
+                || {
+                    std::hint::black_box(
+                        Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, None, mode).expect("rule"),
+                    );
+                },
+            );
         }
     }
     let cfg = config_2b();
-    let gdn = synthetic::synthesize(&CPU, 11, WeightDTypePolicy::F32, |w| GatedDeltaNet::load(&w.pp("linear_attn"), &cfg)).expect("gdn");
+    let gdn = synthetic::synthesize(&CPU, 11, WeightDTypePolicy::F32, |w| {
+        GatedDeltaNet::load(&w.pp("linear_attn"), &cfg)
+    })
+    .expect("gdn");
     for t in lens {
         let x = random(&[t, 2048], 8, 1.0);
         // Projections dominate: 2·T·hidden·(qkv 6144 + z 2048 + b,a 32 + out 2048).
-        let flops = 2.0 * (t * 2048 * (6144 + 2048 + 32 + 2048)) as f64 + 6.0 * (t * 16 * 128 * 128) as f64;
+        let flops =
+            2.0 * (t * 2048 * (6144 + 2048 + 32 + 2048)) as f64 + 6.0 * (t * 16 * 128 * 128) as f64;
         common::bench(&mut c, "gdn_layer", &format!("T{t}"), flops, || {
-            std::hint::black_box(gdn.forward(&x, None, DeltaRuleMode::Chunked(64)).expect("gdn layer"));
+            std::hint::black_box(
+                gdn.forward(&x, None, DeltaRuleMode::Chunked(64))
+                    .expect("gdn layer"),
+            );
         });
     }
-    let attn = synthetic::synthesize(&CPU, 12, WeightDTypePolicy::F32, |w| GatedAttention::load(&w.pp("self_attn"), &cfg)).expect("attn");
-    let rope = MultimodalRope::new(cfg.rope_theta, cfg.rotary_dim, cfg.mrope_section, RopeFrequencies::Exact);
+    let attn = synthetic::synthesize(&CPU, 12, WeightDTypePolicy::F32, |w| {
+        GatedAttention::load(&w.pp("self_attn"), &cfg)
+    })
+    .expect("attn");
+    let rope = MultimodalRope::new(
+        cfg.rope_theta,
+        cfg.rotary_dim,
+        cfg.mrope_section,
+        RopeFrequencies::Exact,
+    );
     let t = 612;
     let (cos, sin) = rope.cos_sin(&Positions::text(0, t), &CPU).expect("rope");
     let x = random(&[t, 2048], 9, 1.0);
-    let flops = 2.0 * (t * 2048 * (4096 + 512 + 512 + 2048)) as f64 + 4.0 * (t * t * 8 * 256) as f64 / 2.0;
+    let flops =
+        2.0 * (t * 2048 * (4096 + 512 + 512 + 2048)) as f64 + 4.0 * (t * t * 8 * 256) as f64 / 2.0;
     common::bench(&mut c, "attn_layer", &format!("T{t}"), flops, || {
         std::hint::black_box(attn.forward(&x, &cos, &sin, None).expect("attention layer"));
     });
@@ -99,11 +154,23 @@ fn main() {
         match group {
             "gemm" => {
                 let dims = name.rsplit('_').next().unwrap_or(name).replace('x', "_");
-                vec![("numpy/OpenBLAS".into(), format!("gemm_numpy_{dims}")), ("torch".into(), format!("gemm_torch_{dims}"))]
+                vec![
+                    ("numpy/OpenBLAS".into(), format!("gemm_numpy_{dims}")),
+                    ("torch".into(), format!("gemm_torch_{dims}")),
+                ]
             }
-            "gdn_kernel" => vec![("torch_chunk_gated_delta_rule".into(), format!("gdn_kernel_{}", name.rsplit('T').next().unwrap_or("")))],
-            "gdn_layer" => vec![("HF Qwen3_5GatedDeltaNet".into(), format!("gdn_layer_{}", name.trim_start_matches('T')))],
-            "attn_layer" => vec![("HF Qwen3_5Attention sdpa".into(), format!("attn_layer_{}", name.trim_start_matches('T')))],
+            "gdn_kernel" => vec![(
+                "torch_chunk_gated_delta_rule".into(),
+                format!("gdn_kernel_{}", name.rsplit('T').next().unwrap_or("")),
+            )],
+            "gdn_layer" => vec![(
+                "HF Qwen3_5GatedDeltaNet".into(),
+                format!("gdn_layer_{}", name.trim_start_matches('T')),
+            )],
+            "attn_layer" => vec![(
+                "HF Qwen3_5Attention sdpa".into(),
+                format!("attn_layer_{}", name.trim_start_matches('T')),
+            )],
             _ => vec![],
         }
     });

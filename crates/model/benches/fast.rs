@@ -46,7 +46,10 @@ fn chunks() -> Vec<Vec<f64>> {
 }
 
 fn write_npy(path: &Path, chunks: &[Vec<f64>]) {
-    let mut header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({}, {HORIZON}, {DIM}), }}", chunks.len());
+    let mut header = format!(
+        "{{'descr': '<f8', 'fortran_order': False, 'shape': ({}, {HORIZON}, {DIM}), }}",
+        chunks.len()
+    );
     while (11 + header.len()) % 64 != 0 {
         header.push(' ');
     }
@@ -54,7 +57,10 @@ fn write_npy(path: &Path, chunks: &[Vec<f64>]) {
     let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
     bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
     bytes.extend_from_slice(header.as_bytes());
-    chunks.iter().flatten().for_each(|v| bytes.extend_from_slice(&v.to_le_bytes()));
+    chunks
+        .iter()
+        .flatten()
+        .for_each(|v| bytes.extend_from_slice(&v.to_le_bytes()));
     std::fs::write(path, bytes).expect("write chunks");
 }
 
@@ -63,7 +69,10 @@ fn encode_decode_all(fast: &FastTokenizer, chunks: &[Vec<f64>]) -> usize {
     for chunk in chunks {
         let ids = fast.encode(chunk, HORIZON, DIM).expect("encode");
         tokens += ids.len();
-        black_box(fast.decode(&ids, HORIZON, DIM, DecodeMode::Official).expect("decode"));
+        black_box(
+            fast.decode(&ids, HORIZON, DIM, DecodeMode::Official)
+                .expect("decode"),
+        );
     }
     tokens
 }
@@ -124,17 +133,28 @@ fn python_best(npy: &Path) -> Result<(f64, usize), String> {
         .output()
         .map_err(|e| format!("cannot run {}: {e}", python().display()))?;
     if !out.status.success() {
-        return Err(String::from_utf8_lossy(&out.stderr).lines().last().unwrap_or("failed").to_owned());
+        return Err(String::from_utf8_lossy(&out.stderr)
+            .lines()
+            .last()
+            .unwrap_or("failed")
+            .to_owned());
     }
     let text = String::from_utf8_lossy(&out.stdout);
     let mut parts = text.split_whitespace();
-    let secs = parts.next().and_then(|s| s.parse().ok()).ok_or("no timing printed")?;
-    let tokens = parts.next().and_then(|s| s.parse().ok()).ok_or("no token count printed")?;
+    let secs = parts
+        .next()
+        .and_then(|s| s.parse().ok())
+        .ok_or("no timing printed")?;
+    let tokens = parts
+        .next()
+        .and_then(|s| s.parse().ok())
+        .ok_or("no token count printed")?;
     Ok((secs, tokens))
 }
 
 fn main() {
-    let fast = FastTokenizer::from_dir(root().join("tests/fixtures/tokenize/fast_tiny")).expect("fast_tiny");
+    let fast = FastTokenizer::from_dir(root().join("tests/fixtures/tokenize/fast_tiny"))
+        .expect("fast_tiny");
     let chunks = chunks();
 
     let mut criterion = Criterion::default().configure_from_args().sample_size(20);
@@ -144,7 +164,10 @@ fn main() {
             let chunk = &chunks[i % chunks.len()];
             i += 1;
             let ids = fast.encode(black_box(chunk), HORIZON, DIM).expect("encode");
-            black_box(fast.decode(&ids, HORIZON, DIM, DecodeMode::Official).expect("decode"))
+            black_box(
+                fast.decode(&ids, HORIZON, DIM, DecodeMode::Official)
+                    .expect("decode"),
+            )
         })
     });
     criterion.final_summary();
@@ -154,11 +177,21 @@ fn main() {
     let rust = rust_best(&fast, &chunks);
     let rust_tokens = encode_decode_all(&fast, &chunks);
     println!("\nFAST encode+decode, {CHUNKS} chunks of ({HORIZON}, {DIM}), best of {RUNS} runs, same run:");
-    println!("  rust   {:9.1} us/chunk  ({:.0} tokens/chunk)", rust * 1e6, rust_tokens as f64 / CHUNKS as f64);
+    println!(
+        "  rust   {:9.1} us/chunk  ({:.0} tokens/chunk)",
+        rust * 1e6,
+        rust_tokens as f64 / CHUNKS as f64
+    );
     match python_best(&npy) {
         Ok((py, py_tokens)) => {
-            assert_eq!(py_tokens, rust_tokens, "Python and Rust disagree on the token count");
-            println!("  python {:9.1} us/chunk  (internvla_ref.fast: scipy + transformers)", py * 1e6);
+            assert_eq!(
+                py_tokens, rust_tokens,
+                "Python and Rust disagree on the token count"
+            );
+            println!(
+                "  python {:9.1} us/chunk  (internvla_ref.fast: scipy + transformers)",
+                py * 1e6
+            );
             println!("  ratio  {:9.1}x  (target >= 20x)", py / rust);
         }
         Err(why) => println!("  python baseline skipped: {why}"),

@@ -50,7 +50,9 @@ pub enum Error {
         device: crate::Device,
     },
     /// An op other than `linear` (or unpacking) was given a weight packed for linear layers.
-    #[error("op {op} cannot read a weight packed for linear layers (unpack it with to_dtype first)")]
+    #[error(
+        "op {op} cannot read a weight packed for linear layers (unpack it with to_dtype first)"
+    )]
     PackedWeight {
         /// The op.
         op: &'static str,
@@ -88,7 +90,10 @@ pub enum Error {
 impl Error {
     /// Wraps an I/O error with the path it concerns.
     pub fn io(path: impl AsRef<std::path::Path>, source: std::io::Error) -> Self {
-        Error::Io { path: path.as_ref().display().to_string(), source }
+        Error::Io {
+            path: path.as_ref().display().to_string(),
+            source,
+        }
     }
 }
 

@@ -11,15 +11,15 @@ pub mod config;
 mod device;
 mod dtype;
 pub mod error;
+pub mod nn;
 pub mod policy;
 pub mod qwen35;
 pub mod rng;
 mod shape;
 mod tensor;
-pub mod nn;
 pub mod tokenize;
-pub mod weights;
 pub mod vision;
+pub mod weights;
 
 pub use backend::{DeltaRuleMode, UnaryOp};
 pub use device::Device;

@@ -17,9 +17,20 @@ pub struct Linear {
 impl Linear {
     /// Loads `weight` (and `bias` when `with_bias`) under `w`. Where the CPU's packed GEMM beats
     /// faer for this shape, the weight is repacked once here (and its row-major copy dropped).
-    pub fn load(w: &WeightHandle<'_>, out_features: usize, in_features: usize, with_bias: bool) -> Result<Self> {
-        let weight = w.get("weight", &[out_features, in_features])?.pack_for_linear_when_faster()?;
-        let bias = if with_bias { Some(w.get_f32("bias", &[out_features])?) } else { None };
+    pub fn load(
+        w: &WeightHandle<'_>,
+        out_features: usize,
+        in_features: usize,
+        with_bias: bool,
+    ) -> Result<Self> {
+        let weight = w
+            .get("weight", &[out_features, in_features])?
+            .pack_for_linear_when_faster()?;
+        let bias = if with_bias {
+            Some(w.get_f32("bias", &[out_features])?)
+        } else {
+            None
+        };
         Ok(Linear { weight, bias })
     }
 
@@ -48,7 +59,10 @@ impl RmsNorm {
 
     /// An RMSNorm whose stored weight multiplies as is.
     pub fn plain(w: &WeightHandle<'_>, dim: usize, eps: f32) -> Result<Self> {
-        Ok(RmsNorm { weight: w.get_f32("weight", &[dim])?, eps })
+        Ok(RmsNorm {
+            weight: w.get_f32("weight", &[dim])?,
+            eps,
+        })
     }
 
     /// Normalises x [..., dim].
@@ -71,7 +85,11 @@ pub struct LayerNorm {
 impl LayerNorm {
     /// Loads `weight` and `bias` under `w`.
     pub fn load(w: &WeightHandle<'_>, dim: usize, eps: f32) -> Result<Self> {
-        Ok(LayerNorm { weight: w.get_f32("weight", &[dim])?, bias: w.get_f32("bias", &[dim])?, eps })
+        Ok(LayerNorm {
+            weight: w.get_f32("weight", &[dim])?,
+            bias: w.get_f32("bias", &[dim])?,
+            eps,
+        })
     }
 
     /// Normalises x [..., dim].

@@ -22,7 +22,10 @@ impl Shape {
     /// Size of dimension `i`, or an error naming the rank.
     pub fn dim(&self, i: usize) -> Result<usize> {
         self.0.get(i).copied().ok_or_else(|| {
-            Error::Shape(format!("dimension {i} requested of a rank-{} tensor {self:?}", self.rank()))
+            Error::Shape(format!(
+                "dimension {i} requested of a rank-{} tensor {self:?}",
+                self.rank()
+            ))
         })
     }
     /// The last dimension (1 for a scalar).

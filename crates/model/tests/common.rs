@@ -23,7 +23,10 @@ impl Rng {
 
 pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len(), "length mismatch");
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 #[track_caller]
@@ -34,5 +37,6 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f32], tol: f32) {
 
 /// A CPU f32 tensor of `shape` holding `data` (test inputs are well-formed).
 pub fn cpu_tensor(data: Vec<f32>, shape: &[usize]) -> internvla_model::Tensor {
-    internvla_model::Tensor::from_f32(data, shape.to_vec(), &internvla_model::Device::Cpu).expect("test tensor")
+    internvla_model::Tensor::from_f32(data, shape.to_vec(), &internvla_model::Device::Cpu)
+        .expect("test tensor")
 }

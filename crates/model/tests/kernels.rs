@@ -17,20 +17,50 @@ fn linear_and_matmul_match_reference() {
     for &(m, k, n) in &[(1, 7, 5), (13, 64, 33), (100, 96, 130), (300, 128, 64)] {
         let a = rng.vec(m * k, 1.0);
         let w = rng.vec(n * k, 1.0);
-        let y = t(a.clone(), &[m, k]).linear(&t(w.clone(), &[n, k]), None).unwrap();
-        assert_close(&format!("linear {m}x{k}x{n}"), &y.to_vec_f32().unwrap(), &reference::matmul(&a, &w, m, k, n, true), 1e-4);
+        let y = t(a.clone(), &[m, k])
+            .linear(&t(w.clone(), &[n, k]), None)
+            .unwrap();
+        assert_close(
+            &format!("linear {m}x{k}x{n}"),
+            &y.to_vec_f32().unwrap(),
+            &reference::matmul(&a, &w, m, k, n, true),
+            1e-4,
+        );
         let b = rng.vec(k * n, 1.0);
-        let y = t(a.clone(), &[m, k]).matmul(&t(b.clone(), &[k, n])).unwrap();
-        assert_close(&format!("matmul {m}x{k}x{n}"), &y.to_vec_f32().unwrap(), &reference::matmul(&a, &b, m, k, n, false), 1e-4);
+        let y = t(a.clone(), &[m, k])
+            .matmul(&t(b.clone(), &[k, n]))
+            .unwrap();
+        assert_close(
+            &format!("matmul {m}x{k}x{n}"),
+            &y.to_vec_f32().unwrap(),
+            &reference::matmul(&a, &b, m, k, n, false),
+            1e-4,
+        );
     }
     // Batched, rhs transposed.
     let (bt, m, k, n) = (3, 5, 8, 6);
     let a = rng.vec(bt * m * k, 1.0);
     let b = rng.vec(bt * n * k, 1.0);
-    let y = t(a.clone(), &[bt, m, k]).matmul_t(&t(b.clone(), &[bt, n, k])).unwrap().to_vec_f32().unwrap();
+    let y = t(a.clone(), &[bt, m, k])
+        .matmul_t(&t(b.clone(), &[bt, n, k]))
+        .unwrap()
+        .to_vec_f32()
+        .unwrap();
     for i in 0..bt {
-        let want = reference::matmul(&a[i * m * k..(i + 1) * m * k], &b[i * n * k..(i + 1) * n * k], m, k, n, true);
-        assert_close("batched matmul_t", &y[i * m * n..(i + 1) * m * n], &want, 1e-5);
+        let want = reference::matmul(
+            &a[i * m * k..(i + 1) * m * k],
+            &b[i * n * k..(i + 1) * n * k],
+            m,
+            k,
+            n,
+            true,
+        );
+        assert_close(
+            "batched matmul_t",
+            &y[i * m * n..(i + 1) * m * n],
+            &want,
+            1e-5,
+        );
     }
 }
 
@@ -39,19 +69,49 @@ fn bf16_weights_match_widened_f32() {
     let mut rng = Rng::new(2);
     let (m, k, n) = (9, 40, 17);
     let x = rng.vec(m * k, 1.0);
-    let w: Vec<half::bf16> = rng.vec(n * k, 1.0).into_iter().map(half::bf16::from_f32).collect();
+    let w: Vec<half::bf16> = rng
+        .vec(n * k, 1.0)
+        .into_iter()
+        .map(half::bf16::from_f32)
+        .collect();
     let wf: Vec<f32> = w.iter().map(|v| v.to_f32()).collect();
-    let y = t(x.clone(), &[m, k]).linear(&Tensor::from_bf16(w, vec![n, k], &CPU).unwrap(), None).unwrap();
-    assert_close("bf16 linear", &y.to_vec_f32().unwrap(), &reference::matmul(&x, &wf, m, k, n, true), 1e-4);
+    let y = t(x.clone(), &[m, k])
+        .linear(&Tensor::from_bf16(w, vec![n, k], &CPU).unwrap(), None)
+        .unwrap();
+    assert_close(
+        "bf16 linear",
+        &y.to_vec_f32().unwrap(),
+        &reference::matmul(&x, &wf, m, k, n, true),
+        1e-4,
+    );
 }
 
-fn delta_rule_inputs(rng: &mut Rng, len: usize, hk: usize, hv: usize, dk: usize, dv: usize) -> [Tensor; 5] {
-    let q = t(rng.vec(len * hk * dk, 1.0), &[len, hk, dk]).l2_norm(1e-6).unwrap().affine(1.0 / (dk as f32).sqrt(), 0.0).unwrap();
-    let k = t(rng.vec(len * hk * dk, 1.0), &[len, hk, dk]).l2_norm(1e-6).unwrap();
+fn delta_rule_inputs(
+    rng: &mut Rng,
+    len: usize,
+    hk: usize,
+    hv: usize,
+    dk: usize,
+    dv: usize,
+) -> [Tensor; 5] {
+    let q = t(rng.vec(len * hk * dk, 1.0), &[len, hk, dk])
+        .l2_norm(1e-6)
+        .unwrap()
+        .affine(1.0 / (dk as f32).sqrt(), 0.0)
+        .unwrap();
+    let k = t(rng.vec(len * hk * dk, 1.0), &[len, hk, dk])
+        .l2_norm(1e-6)
+        .unwrap();
     let v = t(rng.vec(len * hv * dv, 1.0), &[len, hv, dv]);
     // Log-decays in (−2, 0], betas in (0, 1): the ranges the model produces.
-    let g = t((0..len * hv).map(|_| rng.uniform(-2.0, 0.0)).collect(), &[len, hv]);
-    let beta = t((0..len * hv).map(|_| rng.uniform(0.0, 1.0)).collect(), &[len, hv]);
+    let g = t(
+        (0..len * hv).map(|_| rng.uniform(-2.0, 0.0)).collect(),
+        &[len, hv],
+    );
+    let beta = t(
+        (0..len * hv).map(|_| rng.uniform(0.0, 1.0)).collect(),
+        &[len, hv],
+    );
     [q, k, v, g, beta]
 }
 
@@ -59,7 +119,13 @@ fn delta_rule_inputs(rng: &mut Rng, len: usize, hk: usize, hv: usize, dk: usize,
 fn delta_rule_recurrent_and_chunked_match_reference() {
     let mut rng = Rng::new(3);
     // Hk ≠ Hv (ratio 3), Dk ≠ Dv, lengths below, at and across chunk boundaries.
-    for &(len, hk, hv, dk, dv) in &[(1, 1, 1, 4, 4), (12, 2, 6, 8, 12), (64, 2, 4, 16, 24), (150, 2, 4, 16, 24), (200, 1, 3, 12, 8)] {
+    for &(len, hk, hv, dk, dv) in &[
+        (1, 1, 1, 4, 4),
+        (12, 2, 6, 8, 12),
+        (64, 2, 4, 16, 24),
+        (150, 2, 4, 16, 24),
+        (200, 1, 3, 12, 8),
+    ] {
         let [q, k, v, g, beta] = delta_rule_inputs(&mut rng, len, hk, hv, dk, dv);
         let state0 = t(rng.vec(hv * dk * dv, 0.5), &[hv, dk, dv]);
         let (ro, rs) = reference::gated_delta_rule(
@@ -75,11 +141,26 @@ fn delta_rule_recurrent_and_chunked_match_reference() {
             dk,
             dv,
         );
-        for mode in [DeltaRuleMode::Recurrent, DeltaRuleMode::Chunked(64), DeltaRuleMode::Chunked(16)] {
-            let (o, s) = Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, Some(&state0), mode).unwrap();
+        for mode in [
+            DeltaRuleMode::Recurrent,
+            DeltaRuleMode::Chunked(64),
+            DeltaRuleMode::Chunked(16),
+        ] {
+            let (o, s) =
+                Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, Some(&state0), mode).unwrap();
             let what = format!("{mode:?} len {len} hk {hk} hv {hv} dk {dk} dv {dv}");
-            assert_close(&format!("{what} output"), &o.to_vec_f32().unwrap(), &ro, 2e-5);
-            assert_close(&format!("{what} state"), &s.to_vec_f32().unwrap(), &rs, 2e-5);
+            assert_close(
+                &format!("{what} output"),
+                &o.to_vec_f32().unwrap(),
+                &ro,
+                2e-5,
+            );
+            assert_close(
+                &format!("{what} state"),
+                &s.to_vec_f32().unwrap(),
+                &rs,
+                2e-5,
+            );
         }
     }
 }
@@ -89,10 +170,22 @@ fn delta_rule_chunked_equals_recurrent_at_2b_head_shape() {
     // The budget of issue 2: recurrent vs chunked ≤ 1e-5 (16 heads of 128, 150 tokens).
     let mut rng = Rng::new(4);
     let [q, k, v, g, beta] = delta_rule_inputs(&mut rng, 150, 4, 4, 128, 128);
-    let (o1, s1) = Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, None, DeltaRuleMode::Recurrent).unwrap();
-    let (o2, s2) = Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, None, DeltaRuleMode::Chunked(64)).unwrap();
-    assert_close("chunked vs recurrent output", &o2.to_vec_f32().unwrap(), &o1.to_vec_f32().unwrap(), 1e-5);
-    assert_close("chunked vs recurrent state", &s2.to_vec_f32().unwrap(), &s1.to_vec_f32().unwrap(), 1e-5);
+    let (o1, s1) =
+        Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, None, DeltaRuleMode::Recurrent).unwrap();
+    let (o2, s2) =
+        Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, None, DeltaRuleMode::Chunked(64)).unwrap();
+    assert_close(
+        "chunked vs recurrent output",
+        &o2.to_vec_f32().unwrap(),
+        &o1.to_vec_f32().unwrap(),
+        1e-5,
+    );
+    assert_close(
+        "chunked vs recurrent state",
+        &s2.to_vec_f32().unwrap(),
+        &s1.to_vec_f32().unwrap(),
+        1e-5,
+    );
 }
 
 #[test]
@@ -102,7 +195,10 @@ fn delta_rule_chunked_is_accurate_under_strong_decay() {
     let mut rng = Rng::new(8);
     let (len, hk, hv, dk, dv) = (160, 2, 6, 8, 12);
     let [q, k, v, _, beta] = delta_rule_inputs(&mut rng, len, hk, hv, dk, dv);
-    let g = t((0..len * hv).map(|_| rng.uniform(-20.0, 0.0)).collect(), &[len, hv]);
+    let g = t(
+        (0..len * hv).map(|_| rng.uniform(-20.0, 0.0)).collect(),
+        &[len, hv],
+    );
     let (ro, rs) = reference::gated_delta_rule(
         &q.to_vec_f32().unwrap(),
         &k.to_vec_f32().unwrap(),
@@ -116,9 +212,20 @@ fn delta_rule_chunked_is_accurate_under_strong_decay() {
         dk,
         dv,
     );
-    let (o, s) = Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, None, DeltaRuleMode::Chunked(64)).unwrap();
-    assert_close("strong-decay chunked output", &o.to_vec_f32().unwrap(), &ro, 1e-5);
-    assert_close("strong-decay chunked state", &s.to_vec_f32().unwrap(), &rs, 1e-5);
+    let (o, s) =
+        Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, None, DeltaRuleMode::Chunked(64)).unwrap();
+    assert_close(
+        "strong-decay chunked output",
+        &o.to_vec_f32().unwrap(),
+        &ro,
+        1e-5,
+    );
+    assert_close(
+        "strong-decay chunked state",
+        &s.to_vec_f32().unwrap(),
+        &rs,
+        1e-5,
+    );
 }
 
 /// The thread's MXCSR (SSE control and status register).
@@ -126,7 +233,9 @@ fn delta_rule_chunked_is_accurate_under_strong_decay() {
 fn mxcsr() -> u32 {
     let mut value = 0u32;
     // SAFETY: stmxcsr stores the 4-byte register into `value` and changes nothing else.
-    unsafe { std::arch::asm!("stmxcsr [{}]", in(reg) &mut value, options(nostack, preserves_flags)) };
+    unsafe {
+        std::arch::asm!("stmxcsr [{}]", in(reg) &mut value, options(nostack, preserves_flags))
+    };
     value
 }
 
@@ -137,13 +246,22 @@ fn mxcsr() -> u32 {
 #[test]
 fn delta_rule_leaves_the_floating_point_mode_as_it_was() {
     const FLUSH_BITS: u32 = 0x8040;
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
     pool.install(|| {
         let before = rayon::broadcast(|_| mxcsr() & !0x3f); // ignore the sticky exception flags
-        assert!(before.iter().all(|m| m & FLUSH_BITS == 0), "workers start in the default mode: {before:x?}");
+        assert!(
+            before.iter().all(|m| m & FLUSH_BITS == 0),
+            "workers start in the default mode: {before:x?}"
+        );
         let mut rng = Rng::new(9);
         let [q, k, v, _, beta] = delta_rule_inputs(&mut rng, 130, 2, 4, 16, 8);
-        let g = t((0..130 * 4).map(|_| rng.uniform(-20.0, 0.0)).collect(), &[130, 4]);
+        let g = t(
+            (0..130 * 4).map(|_| rng.uniform(-20.0, 0.0)).collect(),
+            &[130, 4],
+        );
         for mode in [DeltaRuleMode::Recurrent, DeltaRuleMode::Chunked(64)] {
             Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, None, mode).unwrap();
             let after = rayon::broadcast(|_| mxcsr() & !0x3f);
@@ -160,28 +278,64 @@ fn attention_matches_reference_for_each_mask() {
         let q = rng.vec(lq * heads * d, 1.0);
         let k = rng.vec(lk * kv * d, 1.0);
         let v = rng.vec(lk * kv * dv, 1.0);
-        let (qt, kt, vt) = (t(q.clone(), &[lq, heads, d]), t(k.clone(), &[lk, kv, d]), t(v.clone(), &[lk, kv, dv]));
+        let (qt, kt, vt) = (
+            t(q.clone(), &[lq, heads, d]),
+            t(k.clone(), &[lk, kv, d]),
+            t(v.clone(), &[lk, kv, dv]),
+        );
         let scale = 0.3;
         let offset = lk - lq;
-        let got = Tensor::attention(&qt, &kt, &vt, AttentionMask::Causal { offset }, scale).unwrap();
-        let want = reference::attention(&q, &k, &v, lq, lk, heads, kv, d, dv, scale, |i, j| j <= offset + i);
-        assert_close(&format!("causal attention {lq}x{lk}"), &got.to_vec_f32().unwrap(), &want, 1e-5);
+        let got =
+            Tensor::attention(&qt, &kt, &vt, AttentionMask::Causal { offset }, scale).unwrap();
+        let want = reference::attention(&q, &k, &v, lq, lk, heads, kv, d, dv, scale, |i, j| {
+            j <= offset + i
+        });
+        assert_close(
+            &format!("causal attention {lq}x{lk}"),
+            &got.to_vec_f32().unwrap(),
+            &want,
+            1e-5,
+        );
         let got = Tensor::attention(&qt, &kt, &vt, AttentionMask::None, scale).unwrap();
         let want = reference::attention(&q, &k, &v, lq, lk, heads, kv, d, dv, scale, |_, _| true);
         assert_close("full attention", &got.to_vec_f32().unwrap(), &want, 1e-5);
-        let vis: Vec<f32> = (0..lq * lk).map(|i| if (i * 7) % 3 == 0 || i % lk == 0 { 1.0 } else { 0.0 }).collect();
+        let vis: Vec<f32> = (0..lq * lk)
+            .map(|i| {
+                if (i * 7) % 3 == 0 || i % lk == 0 {
+                    1.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
         let mask = t(vis.clone(), &[lq, lk]);
         let got = Tensor::attention(&qt, &kt, &vt, AttentionMask::Visible(&mask), scale).unwrap();
-        let want = reference::attention(&q, &k, &v, lq, lk, heads, kv, d, dv, scale, |i, j| vis[i * lk + j] != 0.0);
-        assert_close("explicit-mask attention", &got.to_vec_f32().unwrap(), &want, 1e-5);
+        let want = reference::attention(&q, &k, &v, lq, lk, heads, kv, d, dv, scale, |i, j| {
+            vis[i * lk + j] != 0.0
+        });
+        assert_close(
+            "explicit-mask attention",
+            &got.to_vec_f32().unwrap(),
+            &want,
+            1e-5,
+        );
     }
     // Segments: block diagonal.
     let (l, segs) = (9, [4usize, 5]);
     let q = rng.vec(l * heads * d, 1.0);
     let k = rng.vec(l * kv * d, 1.0);
     let v = rng.vec(l * kv * dv, 1.0);
-    let got = Tensor::attention(&t(q.clone(), &[l, heads, d]), &t(k.clone(), &[l, kv, d]), &t(v.clone(), &[l, kv, dv]), AttentionMask::Segments(&segs), 0.25).unwrap();
-    let want = reference::attention(&q, &k, &v, l, l, heads, kv, d, dv, 0.25, |i, j| (i < 4) == (j < 4));
+    let got = Tensor::attention(
+        &t(q.clone(), &[l, heads, d]),
+        &t(k.clone(), &[l, kv, d]),
+        &t(v.clone(), &[l, kv, dv]),
+        AttentionMask::Segments(&segs),
+        0.25,
+    )
+    .unwrap();
+    let want = reference::attention(&q, &k, &v, l, l, heads, kv, d, dv, 0.25, |i, j| {
+        (i < 4) == (j < 4)
+    });
     assert_close("segment attention", &got.to_vec_f32().unwrap(), &want, 1e-5);
 }
 
@@ -191,14 +345,25 @@ fn causal_conv_matches_reference_and_continues_from_state() {
     for &(len, c, kernel) in &[(1, 5, 4), (10, 7, 4), (33, 16, 3), (2, 3, 4)] {
         let x = rng.vec(len * c, 1.0);
         let w = rng.vec(c * kernel, 0.5);
-        let (y, _) = t(x.clone(), &[len, c]).causal_conv1d_silu(&t(w.clone(), &[c, kernel]), None).unwrap();
-        assert_close("conv", &y.to_vec_f32().unwrap(), &reference::causal_conv1d_silu(&x, &w, len, c, kernel), 1e-6);
+        let (y, _) = t(x.clone(), &[len, c])
+            .causal_conv1d_silu(&t(w.clone(), &[c, kernel]), None)
+            .unwrap();
+        assert_close(
+            "conv",
+            &y.to_vec_f32().unwrap(),
+            &reference::causal_conv1d_silu(&x, &w, len, c, kernel),
+            1e-6,
+        );
         // Splitting the sequence and carrying the state gives the same output.
         if len > 3 {
             let split = len / 2;
             let wt = t(w.clone(), &[c, kernel]);
-            let (y1, s1) = t(x[..split * c].to_vec(), &[split, c]).causal_conv1d_silu(&wt, None).unwrap();
-            let (y2, _) = t(x[split * c..].to_vec(), &[len - split, c]).causal_conv1d_silu(&wt, Some(&s1)).unwrap();
+            let (y1, s1) = t(x[..split * c].to_vec(), &[split, c])
+                .causal_conv1d_silu(&wt, None)
+                .unwrap();
+            let (y2, _) = t(x[split * c..].to_vec(), &[len - split, c])
+                .causal_conv1d_silu(&wt, Some(&s1))
+                .unwrap();
             let mut both = y1.to_vec_f32().unwrap();
             both.extend(y2.to_vec_f32().unwrap());
             assert_close("conv continued", &both, &y.to_vec_f32().unwrap(), 1e-6);
@@ -213,7 +378,11 @@ fn norms_and_rope_match_plain_formulas() {
     let x = rng.vec(rows * n, 2.0);
     let w = rng.vec(n, 1.0);
     let xt = t(x.clone(), &[rows, n]);
-    let got = xt.rms_norm(&t(w.clone(), &[n]), 1e-6).unwrap().to_vec_f32().unwrap();
+    let got = xt
+        .rms_norm(&t(w.clone(), &[n]), 1e-6)
+        .unwrap()
+        .to_vec_f32()
+        .unwrap();
     let mut want = vec![0.0; rows * n];
     for r in 0..rows {
         let row = &x[r * n..(r + 1) * n];
@@ -263,7 +432,10 @@ fn shape_errors_are_reported_not_panicked() {
     assert!(e.contains("[2, 3]") && e.contains("expects 4"), "{e}");
     assert!(a.reshape([4, 2]).is_err());
     assert!(a.narrow(1, 2, 2).is_err());
-    let e = t(vec![0.0; 6], &[3, 2]).embedding(&[3]).unwrap_err().to_string();
+    let e = t(vec![0.0; 6], &[3, 2])
+        .embedding(&[3])
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("token id 3") && e.contains("3 rows"), "{e}");
     assert!(Tensor::zeros([2], &Device::Wgpu(0)).is_err());
 }

@@ -17,7 +17,12 @@ use common::cpu_tensor as t;
 #[test]
 fn packed_linear_matches_reference_and_faer() {
     let mut rng = Rng::new(21);
-    for &(lead, m, k, n) in &[(1, 1, 64, 96), (1, 17, 257, 145), (2, 50, 300, 100), (1, 100, 1024, 48)] {
+    for &(lead, m, k, n) in &[
+        (1, 1, 64, 96),
+        (1, 17, 257, 145),
+        (2, 50, 300, 100),
+        (1, 100, 1024, 48),
+    ] {
         let x = rng.vec(lead * m * k, 1.0);
         let w = rng.vec(n * k, 1.0 / (k as f32).sqrt());
         let b = rng.vec(n, 0.1);
@@ -30,13 +35,30 @@ fn packed_linear_matches_reference_and_faer() {
         assert_eq!(got.dims(), [lead, m, n]);
         let got = got.to_vec_f32().unwrap();
         let mut want = reference::matmul(&x, &w, lead * m, k, n, true);
-        want.iter_mut().enumerate().for_each(|(i, v)| *v += b[i % n]);
-        assert_close(&format!("packed linear {lead}x{m}x{k}x{n}"), &got, &want, 1e-4);
+        want.iter_mut()
+            .enumerate()
+            .for_each(|(i, v)| *v += b[i % n]);
+        assert_close(
+            &format!("packed linear {lead}x{m}x{k}x{n}"),
+            &got,
+            &want,
+            1e-4,
+        );
         let faer = xt.linear(&wt, Some(&bt)).unwrap().to_vec_f32().unwrap();
-        assert_close(&format!("packed vs faer {lead}x{m}x{k}x{n}"), &got, &faer, 1e-4);
+        assert_close(
+            &format!("packed vs faer {lead}x{m}x{k}x{n}"),
+            &got,
+            &faer,
+            1e-4,
+        );
         // matmul_t with the packed weight shared by a batch is the same product.
         let mt = xt.matmul_t(&packed).unwrap().to_vec_f32().unwrap();
-        assert_close("packed matmul_t", &mt, &reference::matmul(&x, &w, lead * m, k, n, true), 1e-4);
+        assert_close(
+            "packed matmul_t",
+            &mt,
+            &reference::matmul(&x, &w, lead * m, k, n, true),
+            1e-4,
+        );
     }
 }
 
@@ -45,12 +67,28 @@ fn packed_bf16_weights_match_their_widened_values() {
     let mut rng = Rng::new(22);
     let (m, k, n) = (33, 200, 130);
     let x = rng.vec(m * k, 1.0);
-    let w16: Vec<half::bf16> = rng.vec(n * k, 0.1).into_iter().map(half::bf16::from_f32).collect();
+    let w16: Vec<half::bf16> = rng
+        .vec(n * k, 0.1)
+        .into_iter()
+        .map(half::bf16::from_f32)
+        .collect();
     let wf: Vec<f32> = w16.iter().map(|v| v.to_f32()).collect();
-    let packed = Tensor::from_bf16(w16.clone(), vec![n, k], &CPU).unwrap().pack_for_linear().unwrap();
+    let packed = Tensor::from_bf16(w16.clone(), vec![n, k], &CPU)
+        .unwrap()
+        .pack_for_linear()
+        .unwrap();
     assert_eq!(packed.dtype(), DType::BF16);
-    let y = t(x.clone(), &[m, k]).linear(&packed, None).unwrap().to_vec_f32().unwrap();
-    assert_close("packed bf16 linear", &y, &reference::matmul(&x, &wf, m, k, n, true), 1e-4);
+    let y = t(x.clone(), &[m, k])
+        .linear(&packed, None)
+        .unwrap()
+        .to_vec_f32()
+        .unwrap();
+    assert_close(
+        "packed bf16 linear",
+        &y,
+        &reference::matmul(&x, &wf, m, k, n, true),
+        1e-4,
+    );
     // Unpacking to bf16 gives the original bits back.
     let back = packed.to_dtype(DType::BF16).unwrap();
     assert!(!back.is_packed_for_linear());
@@ -67,8 +105,15 @@ fn unpacking_and_row_gathers_are_lossless() {
     let unpacked = packed.to_dtype(DType::F32).unwrap();
     assert!(!unpacked.is_packed_for_linear());
     assert_eq!(unpacked.to_vec_f32().unwrap(), w);
-    let rows = packed.embedding(&[0, 100, 47, 48]).unwrap().to_vec_f32().unwrap();
-    let want: Vec<f32> = [0usize, 100, 47, 48].iter().flat_map(|&r| w[r * k..(r + 1) * k].to_vec()).collect();
+    let rows = packed
+        .embedding(&[0, 100, 47, 48])
+        .unwrap()
+        .to_vec_f32()
+        .unwrap();
+    let want: Vec<f32> = [0usize, 100, 47, 48]
+        .iter()
+        .flat_map(|&r| w[r * k..(r + 1) * k].to_vec())
+        .collect();
     assert_eq!(rows, want);
     // Packing twice is a copy of the packed form.
     assert_eq!(packed.pack_for_linear().unwrap().to_vec_f32().unwrap(), w);
@@ -89,24 +134,47 @@ fn other_ops_on_a_packed_weight_are_typed_errors() {
     packed_err(w.rms_norm(&t(vec![1.0; 64], &[64]), 1e-6), "rms_norm");
     packed_err(Tensor::cat(&[&w, &w], 0), "cat");
     packed_err(w.linear(&w, None), "packed input of linear");
-    packed_err(t(vec![1.0; 2 * 96], &[2, 96]).matmul(&w), "matmul without transpose");
+    packed_err(
+        t(vec![1.0; 2 * 96], &[2, 96]).matmul(&w),
+        "matmul without transpose",
+    );
     // A reshaped packed weight is no longer the [N, K] the kernel was packed for.
     assert!(x.linear(&w.reshape([64, 96]).unwrap(), None).is_err());
     assert!(t(vec![0.0; 4], &[4]).pack_for_linear().is_err());
-    assert!(Tensor::from_i64(vec![1; 4], vec![2, 2], &CPU).unwrap().pack_for_linear().is_err());
+    assert!(Tensor::from_i64(vec![1; 4], vec![2, 2], &CPU)
+        .unwrap()
+        .pack_for_linear()
+        .is_err());
 }
 
 #[test]
 fn linear_load_packs_wide_layers_and_keeps_narrow_ones() {
     for policy in [WeightDTypePolicy::F32, WeightDTypePolicy::KeepBf16Matrices] {
-        let wide = synthetic::synthesize(&CPU, 1, policy, |w| Linear::load(&w.pp("up_proj"), 3072, 1024, false)).unwrap();
-        assert!(wide.weight.is_packed_for_linear(), "{policy:?}: a 3072×1024 layer is packed");
-        let narrow = synthetic::synthesize(&CPU, 1, policy, |w| Linear::load(&w.pp("in_proj_b"), 16, 2048, false)).unwrap();
-        assert!(!narrow.weight.is_packed_for_linear(), "{policy:?}: a 16-wide layer stays row-major for faer");
+        let wide = synthetic::synthesize(&CPU, 1, policy, |w| {
+            Linear::load(&w.pp("up_proj"), 3072, 1024, false)
+        })
+        .unwrap();
+        assert!(
+            wide.weight.is_packed_for_linear(),
+            "{policy:?}: a 3072×1024 layer is packed"
+        );
+        let narrow = synthetic::synthesize(&CPU, 1, policy, |w| {
+            Linear::load(&w.pp("in_proj_b"), 16, 2048, false)
+        })
+        .unwrap();
+        assert!(
+            !narrow.weight.is_packed_for_linear(),
+            "{policy:?}: a 16-wide layer stays row-major for faer"
+        );
         // Either way the layer computes the same thing as its unpacked weight.
         let x = t(Rng::new(5).vec(7 * 1024, 1.0), &[7, 1024]);
         let row_major = wide.weight.to_dtype(DType::F32).unwrap();
         let want = x.linear(&row_major, None).unwrap().to_vec_f32().unwrap();
-        assert_close(&format!("{policy:?} loaded layer"), &wide.forward(&x).unwrap().to_vec_f32().unwrap(), &want, 1e-4);
+        assert_close(
+            &format!("{policy:?} loaded layer"),
+            &wide.forward(&x).unwrap().to_vec_f32().unwrap(),
+            &want,
+            1e-4,
+        );
     }
 }

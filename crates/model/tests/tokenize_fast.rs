@@ -3,7 +3,9 @@
 
 use std::path::{Path, PathBuf};
 
-use internvla_model::tokenize::fast::{fit, ConfigPolicy, DecodeMode, DecodeNote, FastTokenizer, FitOptions};
+use internvla_model::tokenize::fast::{
+    fit, ConfigPolicy, DecodeMode, DecodeNote, FastTokenizer, FitOptions,
+};
 use internvla_model::tokenize::TokenizeError;
 use serde_json::Value;
 
@@ -26,8 +28,14 @@ fn read_npy_f64(path: &Path) -> Vec<f64> {
     assert_eq!(&bytes[..6], b"\x93NUMPY");
     let header_len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
     let header = std::str::from_utf8(&bytes[10..10 + header_len]).expect("header");
-    assert!(header.contains("'<f8'") && header.contains("'fortran_order': False"), "{header}");
-    bytes[10 + header_len..].chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect()
+    assert!(
+        header.contains("'<f8'") && header.contains("'fortran_order': False"),
+        "{header}"
+    );
+    bytes[10 + header_len..]
+        .chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+        .collect()
 }
 
 /// Port of internvla_ref/testgen.py (splitmix64, IEEE-exact arithmetic in the same order).
@@ -64,7 +72,8 @@ mod testgen {
     }
 
     pub fn make_chunk(horizon: usize, dim: usize, index: usize) -> Vec<f64> {
-        let mut rng = SplitMix64::new(((horizon as u64) << 40) | ((dim as u64) << 24) | index as u64);
+        let mut rng =
+            SplitMix64::new(((horizon as u64) << 40) | ((dim as u64) << 24) | index as u64);
         let (k, sub) = (index % 20, index / 20);
         let mut out = vec![0.0f64; horizon * dim];
         match k {
@@ -84,7 +93,8 @@ mod testgen {
             }
             12 | 13 => {
                 let amp = if k == 12 { 1.0 } else { 0.2 };
-                out.iter_mut().for_each(|v| *v = (2.0 * rng.uniform() - 1.0) * amp);
+                out.iter_mut()
+                    .for_each(|v| *v = (2.0 * rng.uniform() - 1.0) * amp);
             }
             14 => {
                 let variant = sub % 3;
@@ -102,11 +112,13 @@ mod testgen {
             }
             15 => {
                 let big = [20.0, 60.0, 200.0, 700.0][sub % 4];
-                out.iter_mut().for_each(|v| *v = (2.0 * rng.uniform() - 1.0) * big);
+                out.iter_mut()
+                    .for_each(|v| *v = (2.0 * rng.uniform() - 1.0) * big);
             }
             16 => {
                 let big = [5.0, 50.0, 300.0][sub % 3];
-                out.iter_mut().for_each(|v| *v = -big * (0.5 + 0.5 * rng.uniform()));
+                out.iter_mut()
+                    .for_each(|v| *v = -big * (0.5 + 0.5 * rng.uniform()));
             }
             17 => {
                 for _ in 0..3 {
@@ -118,31 +130,48 @@ mod testgen {
             18 => {
                 for t in 0..horizon {
                     for d in 0..dim {
-                        out[t * dim + d] = (t as f64 / horizon as f64 * 2.0 - 1.0) * ((d + 1) as f64 / dim as f64);
+                        out[t * dim + d] =
+                            (t as f64 / horizon as f64 * 2.0 - 1.0) * ((d + 1) as f64 / dim as f64);
                     }
                 }
             }
-            _ => out.iter_mut().for_each(|v| *v = rng.below(17) as f64 * 0.125 - 1.0),
+            _ => out
+                .iter_mut()
+                .for_each(|v| *v = rng.below(17) as f64 * 0.125 - 1.0),
         }
         out.iter().map(|v| f64::from(*v as f32)).collect()
     }
 
     pub fn checksum(chunk: &[f64]) -> u64 {
-        chunk.iter().fold(0u64, |acc, v| acc.wrapping_add(u64::from((*v as f32).to_bits())))
+        chunk.iter().fold(0u64, |acc, v| {
+            acc.wrapping_add(u64::from((*v as f32).to_bits()))
+        })
     }
 }
 
 fn ids_of(case: &Value) -> Vec<u32> {
-    case["ids"].as_array().expect("ids").iter().map(|v| v.as_u64().expect("id") as u32).collect()
+    case["ids"]
+        .as_array()
+        .expect("ids")
+        .iter()
+        .map(|v| v.as_u64().expect("id") as u32)
+        .collect()
 }
 
 fn shape_of(case: &Value) -> (usize, usize) {
-    (case["shape"][0].as_u64().unwrap() as usize, case["shape"][1].as_u64().unwrap() as usize)
+    (
+        case["shape"][0].as_u64().unwrap() as usize,
+        case["shape"][1].as_u64().unwrap() as usize,
+    )
 }
 
 fn assert_close(got: &[f64], want: &[f64], tol: f64, what: &str) {
     assert_eq!(got.len(), want.len(), "{what}: length");
-    let worst = got.iter().zip(want).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    let worst = got
+        .iter()
+        .zip(want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
     assert!(worst <= tol, "{what}: max |diff| {worst:e} > {tol:e}");
 }
 
@@ -158,21 +187,37 @@ fn ids_match_the_reference_for_2000_chunks() {
         let index = case["index"].as_u64().unwrap() as usize;
         let chunk = testgen::make_chunk(horizon, dim, index);
         assert_eq!(case["kind"].as_str().unwrap(), testgen::kind(index));
-        assert_eq!(testgen::checksum(&chunk).to_string(), case["checksum"].as_str().unwrap(), "generator drift at ({horizon},{dim}) #{index}");
+        assert_eq!(
+            testgen::checksum(&chunk).to_string(),
+            case["checksum"].as_str().unwrap(),
+            "generator drift at ({horizon},{dim}) #{index}"
+        );
         match fast.encode(&chunk, horizon, dim) {
             Ok(ids) => {
-                assert!(case.get("error").is_none(), "#{index}: reference failed, Rust encoded");
+                assert!(
+                    case.get("error").is_none(),
+                    "#{index}: reference failed, Rust encoded"
+                );
                 let want = ids_of(case);
                 if ids != want {
                     // Only an exact tie (k + 1/2 in real arithmetic, decided by the last bit of the
                     // DCT) may differ: rounding the tied coefficients the other way must give the
                     // reference ids.
-                    assert!(resolves_as_tie(&fast, &chunk, horizon, dim, &want), "ids of ({horizon},{dim}) #{index} ({}) differ beyond a rounding tie", testgen::kind(index));
-                    ties.push(format!("({horizon},{dim}) #{index} {}", testgen::kind(index)));
+                    assert!(
+                        resolves_as_tie(&fast, &chunk, horizon, dim, &want),
+                        "ids of ({horizon},{dim}) #{index} ({}) differ beyond a rounding tie",
+                        testgen::kind(index)
+                    );
+                    ties.push(format!(
+                        "({horizon},{dim}) #{index} {}",
+                        testgen::kind(index)
+                    ));
                 }
             }
             Err(err) => {
-                let want = case["error"].as_str().unwrap_or_else(|| panic!("#{index}: Rust failed: {err}"));
+                let want = case["error"]
+                    .as_str()
+                    .unwrap_or_else(|| panic!("#{index}: Rust failed: {err}"));
                 let got = match err {
                     TokenizeError::SurrogateCodePoint { .. } => "surrogate",
                     TokenizeError::CodePointOutOfRange { .. } => "out_of_range",
@@ -184,23 +229,45 @@ fn ids_match_the_reference_for_2000_chunks() {
         checked += 1;
     }
     assert_eq!(checked, cases.len());
-    eprintln!("{checked} chunks: ids identical except {} decided by an exact rounding tie: {ties:?}", ties.len());
+    eprintln!(
+        "{checked} chunks: ids identical except {} decided by an exact rounding tie: {ties:?}",
+        ties.len()
+    );
     // Exact ties need rational inputs: only the multiples-of-1/8 chunks may hit them.
-    assert!(ties.iter().all(|t| t.ends_with("eighths")), "a tie outside the adversarial kind: {ties:?}");
+    assert!(
+        ties.iter().all(|t| t.ends_with("eighths")),
+        "a tie outside the adversarial kind: {ties:?}"
+    );
 }
 
 /// True when flipping the rounding of the coefficients within 1e-9 of k + 1/2 reproduces `want`.
-fn resolves_as_tie(fast: &FastTokenizer, chunk: &[f64], horizon: usize, dim: usize, want: &[u32]) -> bool {
+fn resolves_as_tie(
+    fast: &FastTokenizer,
+    chunk: &[f64],
+    horizon: usize,
+    dim: usize,
+    want: &[u32],
+) -> bool {
     let scaled = fast.scaled_coefficients(chunk, horizon, dim).unwrap();
-    let ties: Vec<usize> = (0..scaled.len()).filter(|i| ((scaled[*i] - scaled[*i].floor()) - 0.5).abs() < 1e-9).collect();
-    assert!(!ties.is_empty() && ties.len() <= 12, "{} near-tie coefficients", ties.len());
+    let ties: Vec<usize> = (0..scaled.len())
+        .filter(|i| ((scaled[*i] - scaled[*i].floor()) - 0.5).abs() < 1e-9)
+        .collect();
+    assert!(
+        !ties.is_empty() && ties.len() <= 12,
+        "{} near-tie coefficients",
+        ties.len()
+    );
     let rounded: Vec<f64> = scaled.iter().map(|v| v.round_ties_even()).collect();
     (1u32..(1 << ties.len())).any(|mask| {
         let mut q = rounded.clone();
         for (bit, i) in ties.iter().enumerate() {
             if mask & (1 << bit) != 0 {
                 // The other neighbour of the tie.
-                q[*i] = if q[*i] > scaled[*i] { q[*i] - 1.0 } else { q[*i] + 1.0 };
+                q[*i] = if q[*i] > scaled[*i] {
+                    q[*i] - 1.0
+                } else {
+                    q[*i] + 1.0
+                };
             }
         }
         fast.encode_quantized(&q, dim).unwrap() == want
@@ -236,22 +303,54 @@ fn fast_path_equals_the_tokenizers_pipeline() {
     ];
     for _ in 0..3000 {
         let len = rng.below(60);
-        let s: String = (0..len).map(|_| { let p = pools[rng.below(pools.len())]; p[rng.below(p.len())] }).collect();
+        let s: String = (0..len)
+            .map(|_| {
+                let p = pools[rng.below(pools.len())];
+                p[rng.below(p.len())]
+            })
+            .collect();
         strings.push(s);
     }
     for text in &strings {
-        let quantized: Vec<f64> = text.chars().map(|c| f64::from(u32::from(c)) + fast.config().min_token as f64).collect();
+        let quantized: Vec<f64> = text
+            .chars()
+            .map(|c| f64::from(u32::from(c)) + fast.config().min_token as f64)
+            .collect();
         let ids = fast.encode_quantized(&quantized, 1).unwrap();
-        assert_eq!(ids, fast.encode_text_via_tokenizers(text).unwrap(), "encode {text:?}");
-        let decoded: String = fast.coefficients(&ids).unwrap().iter().map(|c| char::from_u32((c - fast.config().min_token) as u32).unwrap()).collect();
-        assert_eq!(decoded, fast.decode_text_via_tokenizers(&ids).unwrap(), "decode {text:?}");
+        assert_eq!(
+            ids,
+            fast.encode_text_via_tokenizers(text).unwrap(),
+            "encode {text:?}"
+        );
+        let decoded: String = fast
+            .coefficients(&ids)
+            .unwrap()
+            .iter()
+            .map(|c| char::from_u32((c - fast.config().min_token) as u32).unwrap())
+            .collect();
+        assert_eq!(
+            decoded,
+            fast.decode_text_via_tokenizers(&ids).unwrap(),
+            "decode {text:?}"
+        );
     }
     // Hostile id lists decode alike too (unknown ids dropped, invalid UTF-8 replaced).
     let vocab = fast.vocab_size() as u32;
     for _ in 0..500 {
-        let ids: Vec<u32> = (0..rng.below(40)).map(|_| rng.below(vocab as usize + 10) as u32).collect();
-        let ours: String = fast.coefficients(&ids).unwrap().iter().map(|c| char::from_u32((c - fast.config().min_token) as u32).unwrap()).collect();
-        assert_eq!(ours, fast.decode_text_via_tokenizers(&ids).unwrap(), "{ids:?}");
+        let ids: Vec<u32> = (0..rng.below(40))
+            .map(|_| rng.below(vocab as usize + 10) as u32)
+            .collect();
+        let ours: String = fast
+            .coefficients(&ids)
+            .unwrap()
+            .iter()
+            .map(|c| char::from_u32((c - fast.config().min_token) as u32).unwrap())
+            .collect();
+        assert_eq!(
+            ours,
+            fast.decode_text_via_tokenizers(&ids).unwrap(),
+            "{ids:?}"
+        );
     }
 }
 
@@ -262,21 +361,46 @@ fn decodes_match_the_reference() {
     let flat = read_npy_f64(&fixtures().join("fast_decodes.npy"));
     let mut n = 0;
     for case in v["cases"].as_array().unwrap() {
-        let Some(offset) = case.get("decode_offset").and_then(Value::as_u64) else { continue };
+        let Some(offset) = case.get("decode_offset").and_then(Value::as_u64) else {
+            continue;
+        };
         let (horizon, dim) = shape_of(case);
-        let decoded = fast.decode(&ids_of(case), horizon, dim, DecodeMode::Official).unwrap();
+        let decoded = fast
+            .decode(&ids_of(case), horizon, dim, DecodeMode::Official)
+            .unwrap();
         let offset = offset as usize;
-        assert_close(&decoded.actions, &flat[offset..offset + horizon * dim], 1e-9, "official decode");
+        assert_close(
+            &decoded.actions,
+            &flat[offset..offset + horizon * dim],
+            1e-9,
+            "official decode",
+        );
         n += 1;
     }
     assert!(n >= 1000, "{n} decodes compared");
     for dc in v["decode_cases"].as_array().unwrap() {
-        let ids: Vec<u32> = dc["ids"].as_array().unwrap().iter().map(|x| x.as_u64().unwrap() as u32).collect();
-        let (horizon, dim) = (dc["horizon"].as_u64().unwrap() as usize, dc["dim"].as_u64().unwrap() as usize);
-        for (mode, key) in [(DecodeMode::Official, "official_offset"), (DecodeMode::Relaxed, "relaxed_offset")] {
+        let ids: Vec<u32> = dc["ids"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_u64().unwrap() as u32)
+            .collect();
+        let (horizon, dim) = (
+            dc["horizon"].as_u64().unwrap() as usize,
+            dc["dim"].as_u64().unwrap() as usize,
+        );
+        for (mode, key) in [
+            (DecodeMode::Official, "official_offset"),
+            (DecodeMode::Relaxed, "relaxed_offset"),
+        ] {
             let offset = dc[key].as_u64().unwrap() as usize;
             let got = fast.decode(&ids, horizon, dim, mode).unwrap();
-            assert_close(&got.actions, &flat[offset..offset + horizon * dim], 1e-9, dc["name"].as_str().unwrap());
+            assert_close(
+                &got.actions,
+                &flat[offset..offset + horizon * dim],
+                1e-9,
+                dc["name"].as_str().unwrap(),
+            );
         }
     }
 }
@@ -295,14 +419,23 @@ fn round_trip_reproduces_the_quantized_chunk() {
             }
             let ids = fast.encode(&chunk, horizon, dim).unwrap();
             let coefficients = fast.coefficients(&ids).unwrap();
-            assert_eq!(coefficients.iter().map(|c| *c as f64).collect::<Vec<_>>(), quantized, "#{index}");
+            assert_eq!(
+                coefficients.iter().map(|c| *c as f64).collect::<Vec<_>>(),
+                quantized,
+                "#{index}"
+            );
             let decoded = fast.decode(&ids, horizon, dim, DecodeMode::Strict).unwrap();
             let mut expect = vec![0.0; chunk.len()];
             let scaled: Vec<f64> = quantized.iter().map(|q| q / scale).collect();
             fast.plan(horizon).inverse(&scaled, dim, &mut expect);
             assert_close(&decoded.actions, &expect, 1e-12, "round trip");
             // The quantization error is at most half a step per coefficient.
-            assert_close(&decoded.actions, &chunk, 0.5 / scale * (horizon * dim) as f64, "near the input");
+            assert_close(
+                &decoded.actions,
+                &chunk,
+                0.5 / scale * (horizon * dim) as f64,
+                "near the input",
+            );
         }
     }
 }
@@ -330,8 +463,18 @@ fn fit_reproduces_the_reference_fit() {
             }
         }
     }
-    let refs: Vec<(&[f64], usize, usize)> = chunks.iter().map(|(c, h, d)| (c.as_slice(), *h, *d)).collect();
-    let (fitted, report) = fit(&refs, FitOptions { scale: 10.0, vocab_size: 1024 }).unwrap();
+    let refs: Vec<(&[f64], usize, usize)> = chunks
+        .iter()
+        .map(|(c, h, d)| (c.as_slice(), *h, *d))
+        .collect();
+    let (fitted, report) = fit(
+        &refs,
+        FitOptions {
+            scale: 10.0,
+            vocab_size: 1024,
+        },
+    )
+    .unwrap();
     let reference = FastTokenizer::from_dir(fixtures().join("fast_fit_reference")).unwrap();
     let dir = scratch("fit_save");
     fitted.save(&dir).unwrap();
@@ -343,25 +486,54 @@ fn fit_reproduces_the_reference_fit() {
     };
     // The same tokenizer: vocabulary with the same ids and the same merges in the same order.
     let (ours, theirs) = (model(&fitted), model(&reference));
-    assert_eq!(ours["vocab"], theirs["vocab"], "vocabulary differs from the reference fit");
-    assert_eq!(ours["merges"], theirs["merges"], "merges differ from the reference fit");
+    assert_eq!(
+        ours["vocab"], theirs["vocab"],
+        "vocabulary differs from the reference fit"
+    );
+    assert_eq!(
+        ours["merges"], theirs["merges"],
+        "merges differ from the reference fit"
+    );
     // Saved files load back and encode the same.
     let loaded = FastTokenizer::from_dir(&dir).unwrap();
     for (c, h, d) in refs.iter().take(20) {
         let ids = loaded.encode(c, *h, *d).unwrap();
         assert_eq!(ids, fitted.encode(c, *h, *d).unwrap());
-        assert_eq!(loaded.decode(&ids, *h, *d, DecodeMode::Strict).unwrap().actions.len(), h * d);
+        assert_eq!(
+            loaded
+                .decode(&ids, *h, *d, DecodeMode::Strict)
+                .unwrap()
+                .actions
+                .len(),
+            h * d
+        );
     }
 }
 
 #[test]
 fn fit_refuses_a_vocab_smaller_than_the_range() {
     let wide = vec![0.0, 100.0, -100.0, 0.0];
-    let err = fit(&[(&wide, 4, 1)], FitOptions { scale: 10.0, vocab_size: 64 }).unwrap_err();
-    assert!(matches!(err, TokenizeError::VocabTooSmall { vocab_size: 64, .. }), "{err}");
-    assert!(matches!(fit(&[], FitOptions::default()), Err(TokenizeError::Invalid(_))));
+    let err = fit(
+        &[(&wide, 4, 1)],
+        FitOptions {
+            scale: 10.0,
+            vocab_size: 64,
+        },
+    )
+    .unwrap_err();
+    assert!(
+        matches!(err, TokenizeError::VocabTooSmall { vocab_size: 64, .. }),
+        "{err}"
+    );
+    assert!(matches!(
+        fit(&[], FitOptions::default()),
+        Err(TokenizeError::Invalid(_))
+    ));
     let nan = [f64::NAN];
-    assert!(matches!(fit(&[(&nan, 1, 1)], FitOptions::default()), Err(TokenizeError::NonFinite { .. })));
+    assert!(matches!(
+        fit(&[(&nan, 1, 1)], FitOptions::default()),
+        Err(TokenizeError::NonFinite { .. })
+    ));
 }
 
 // ------------------------------------------------------------------------------- bad input
@@ -373,7 +545,17 @@ fn non_finite_actions_are_refused() {
         let mut x = vec![0.1; 70];
         x[33] = bad;
         let err = fast.encode(&x, 10, 7).unwrap_err();
-        assert!(matches!(err, TokenizeError::NonFinite { what: "actions", index: 33, .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                TokenizeError::NonFinite {
+                    what: "actions",
+                    index: 33,
+                    ..
+                }
+            ),
+            "{err}"
+        );
     }
 }
 
@@ -382,11 +564,36 @@ fn code_points_past_unicode_or_in_surrogates_are_refused() {
     let fast = fast();
     // T = D = 1: the DCT is the identity, so q = round(10 x) and the code point is q + 354.
     let err = fast.encode(&[1.0e6], 1, 1).unwrap_err();
-    assert!(matches!(err, TokenizeError::CodePointOutOfRange { position: 0, .. }), "{err}");
-    let err = fast.encode(&[(0xD800 - 354) as f64 / 10.0], 1, 1).unwrap_err();
-    assert!(matches!(err, TokenizeError::SurrogateCodePoint { code_point: 0xD800, .. }), "{err}");
-    let err = fast.encode(&[(0xDFFF - 354) as f64 / 10.0], 1, 1).unwrap_err();
-    assert!(matches!(err, TokenizeError::SurrogateCodePoint { code_point: 0xDFFF, .. }), "{err}");
+    assert!(
+        matches!(err, TokenizeError::CodePointOutOfRange { position: 0, .. }),
+        "{err}"
+    );
+    let err = fast
+        .encode(&[(0xD800 - 354) as f64 / 10.0], 1, 1)
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            TokenizeError::SurrogateCodePoint {
+                code_point: 0xD800,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    let err = fast
+        .encode(&[(0xDFFF - 354) as f64 / 10.0], 1, 1)
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            TokenizeError::SurrogateCodePoint {
+                code_point: 0xDFFF,
+                ..
+            }
+        ),
+        "{err}"
+    );
     // Just outside the surrogates and at the last code point: fine.
     assert!(fast.encode(&[(0xE000 - 354) as f64 / 10.0], 1, 1).is_ok());
     assert!(fast.encode(&[(0x10FFFF - 354) as f64 / 10.0], 1, 1).is_ok());
@@ -399,13 +606,32 @@ fn wrong_shapes_are_refused() {
         let err = fast.encode(&vec![0.0; len], h, d).unwrap_err();
         assert!(matches!(err, TokenizeError::Shape { .. }), "{err}");
     }
-    for mode in [DecodeMode::Official, DecodeMode::Relaxed, DecodeMode::Strict] {
+    for mode in [
+        DecodeMode::Official,
+        DecodeMode::Relaxed,
+        DecodeMode::Strict,
+    ] {
         for (h, d) in [(0, 7), (7, 0), (1 << 20, 1), (2048, usize::MAX)] {
-            assert!(matches!(fast.decode(&[1, 2], h, d, mode), Err(TokenizeError::Invalid(_))), "({h}, {d})");
-            assert!(matches!(fast.decode_signed(&[-1], h, d, mode), Err(TokenizeError::Invalid(_)) | Err(TokenizeError::TokenOutOfVocab { .. })));
+            assert!(
+                matches!(
+                    fast.decode(&[1, 2], h, d, mode),
+                    Err(TokenizeError::Invalid(_))
+                ),
+                "({h}, {d})"
+            );
+            assert!(matches!(
+                fast.decode_signed(&[-1], h, d, mode),
+                Err(TokenizeError::Invalid(_)) | Err(TokenizeError::TokenOutOfVocab { .. })
+            ));
         }
     }
-    assert!(matches!(fast.encode(&[0.0; 4096], 4096, 1), Err(TokenizeError::Shape { .. })), "horizon past MAX_HORIZON");
+    assert!(
+        matches!(
+            fast.encode(&[0.0; 4096], 4096, 1),
+            Err(TokenizeError::Shape { .. })
+        ),
+        "horizon past MAX_HORIZON"
+    );
 }
 
 #[test]
@@ -418,21 +644,49 @@ fn wrong_count_per_mode() {
     assert!(official.actions.iter().all(|v| *v == 0.0));
     assert!(matches!(official.note, Some(DecodeNote::Zeros(_))));
     let relaxed = fast.decode(&ids, 50, 32, DecodeMode::Relaxed).unwrap();
-    assert_eq!(relaxed.note, Some(DecodeNote::Padded { found: 70, expected: 1600 }));
+    assert_eq!(
+        relaxed.note,
+        Some(DecodeNote::Padded {
+            found: 70,
+            expected: 1600
+        })
+    );
     let err = fast.decode(&ids, 50, 32, DecodeMode::Strict).unwrap_err();
-    assert!(matches!(err, TokenizeError::CoefficientCount { found: 70, horizon: 50, dim: 32 }), "{err}");
+    assert!(
+        matches!(
+            err,
+            TokenizeError::CoefficientCount {
+                found: 70,
+                horizon: 50,
+                dim: 32
+            }
+        ),
+        "{err}"
+    );
     let relaxed = fast.decode(&ids, 5, 7, DecodeMode::Relaxed).unwrap();
-    assert_eq!(relaxed.note, Some(DecodeNote::Truncated { found: 70, expected: 35 }));
+    assert_eq!(
+        relaxed.note,
+        Some(DecodeNote::Truncated {
+            found: 70,
+            expected: 35
+        })
+    );
 }
 
 #[test]
 fn empty_token_list_per_mode() {
     let fast = fast();
     let official = fast.decode(&[], 10, 7, DecodeMode::Official).unwrap();
-    assert!(official.actions.iter().all(|v| *v == 0.0) && matches!(official.note, Some(DecodeNote::Zeros(_))));
+    assert!(
+        official.actions.iter().all(|v| *v == 0.0)
+            && matches!(official.note, Some(DecodeNote::Zeros(_)))
+    );
     let relaxed = fast.decode(&[], 10, 7, DecodeMode::Relaxed).unwrap();
     assert!(relaxed.actions.iter().all(|v| *v == 0.0));
-    assert!(matches!(fast.decode(&[], 10, 7, DecodeMode::Strict), Err(TokenizeError::EmptyTokens)));
+    assert!(matches!(
+        fast.decode(&[], 10, 7, DecodeMode::Strict),
+        Err(TokenizeError::EmptyTokens)
+    ));
 }
 
 #[test]
@@ -444,31 +698,59 @@ fn out_of_vocabulary_and_negative_ids_per_mode() {
     bad.insert(1, vocab + 3);
     // Official: the BPE decoder drops the id silently; the count then no longer fits -> zeros.
     let official = fast.decode(&bad, 10, 7, DecodeMode::Official).unwrap();
-    assert_eq!(official, fast.decode(&ids, 10, 7, DecodeMode::Official).unwrap(), "a dropped id leaves the rest");
+    assert_eq!(
+        official,
+        fast.decode(&ids, 10, 7, DecodeMode::Official).unwrap(),
+        "a dropped id leaves the rest"
+    );
     let err = fast.decode(&bad, 10, 7, DecodeMode::Strict).unwrap_err();
-    assert!(matches!(err, TokenizeError::TokenOutOfVocab { position: 1, .. }), "{err}");
+    assert!(
+        matches!(err, TokenizeError::TokenOutOfVocab { position: 1, .. }),
+        "{err}"
+    );
     let signed: Vec<i64> = ids.iter().map(|i| i64::from(*i)).chain([-1]).collect();
     for mode in [DecodeMode::Official, DecodeMode::Relaxed] {
         let out = fast.decode_signed(&signed, 10, 7, mode).unwrap();
-        assert!(out.actions.iter().all(|v| *v == 0.0) && matches!(out.note, Some(DecodeNote::Zeros(_))));
+        assert!(
+            out.actions.iter().all(|v| *v == 0.0) && matches!(out.note, Some(DecodeNote::Zeros(_)))
+        );
     }
-    let err = fast.decode_signed(&signed, 10, 7, DecodeMode::Strict).unwrap_err();
-    assert!(matches!(err, TokenizeError::TokenOutOfVocab { id: -1, .. }), "{err}");
+    let err = fast
+        .decode_signed(&signed, 10, 7, DecodeMode::Strict)
+        .unwrap_err();
+    assert!(
+        matches!(err, TokenizeError::TokenOutOfVocab { id: -1, .. }),
+        "{err}"
+    );
     let huge = [i64::from(u32::MAX) + 1];
-    assert!(fast.decode_signed(&huge, 1, 1, DecodeMode::Official).unwrap().note.is_some());
+    assert!(fast
+        .decode_signed(&huge, 1, 1, DecodeMode::Official)
+        .unwrap()
+        .note
+        .is_some());
 }
 
 #[test]
 fn invalid_utf8_per_mode() {
     let fast = fast();
-    let lone = fast.bpe().token_to_id("Å").expect("byte char 0xC5 is in the vocab");
+    let lone = fast
+        .bpe()
+        .token_to_id("Å")
+        .expect("byte char 0xC5 is in the vocab");
     // 70 lone lead bytes: 70 U+FFFD, the count fits, the official decode "succeeds".
-    let official = fast.decode(&vec![lone; 70], 10, 7, DecodeMode::Official).unwrap();
+    let official = fast
+        .decode(&vec![lone; 70], 10, 7, DecodeMode::Official)
+        .unwrap();
     assert!(official.note.is_none());
     let coeff = fast.coefficients(&vec![lone; 70]).unwrap();
     assert!(coeff.iter().all(|c| *c == 0xFFFD + fast.config().min_token));
-    let err = fast.decode(&vec![lone; 70], 10, 7, DecodeMode::Strict).unwrap_err();
-    assert!(matches!(err, TokenizeError::InvalidUtf8 { offset: 0 }), "{err}");
+    let err = fast
+        .decode(&vec![lone; 70], 10, 7, DecodeMode::Strict)
+        .unwrap_err();
+    assert!(
+        matches!(err, TokenizeError::InvalidUtf8 { offset: 0 }),
+        "{err}"
+    );
 }
 
 #[test]
@@ -499,22 +781,43 @@ fn missing_or_malformed_processor_config() {
                 assert!(matches!(official, Err(TokenizeError::Json { .. })));
             }
             "no_min_token" => {
-                assert!(matches!(strict, Err(TokenizeError::MissingField { field: "min_token", .. })));
+                assert!(matches!(
+                    strict,
+                    Err(TokenizeError::MissingField {
+                        field: "min_token",
+                        ..
+                    })
+                ));
                 let t = official.unwrap();
-                assert_eq!((t.config().min_token, t.config().defaulted.clone()), (0, vec!["min_token"]));
+                assert_eq!(
+                    (t.config().min_token, t.config().defaulted.clone()),
+                    (0, vec!["min_token"])
+                );
             }
-            "bad_scale" => assert!(matches!(strict, Err(TokenizeError::InvalidField { field: "scale", .. }))),
+            "bad_scale" => assert!(matches!(
+                strict,
+                Err(TokenizeError::InvalidField { field: "scale", .. })
+            )),
             _ => assert_eq!(strict.unwrap().config().min_token, -354),
         }
     }
     // A missing tokenizer.json is an I/O error too.
     let dir = scratch("config_no_tokenizer");
-    std::fs::write(dir.join("processor_config.json"), r#"{"scale": 10, "min_token": 0}"#).unwrap();
-    assert!(matches!(FastTokenizer::from_dir(&dir), Err(TokenizeError::Io { .. })));
+    std::fs::write(
+        dir.join("processor_config.json"),
+        r#"{"scale": 10, "min_token": 0}"#,
+    )
+    .unwrap();
+    assert!(matches!(
+        FastTokenizer::from_dir(&dir),
+        Err(TokenizeError::Io { .. })
+    ));
 }
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("tokenize").join(name);
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join("tokenize")
+        .join(name);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir

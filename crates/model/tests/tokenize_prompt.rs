@@ -6,7 +6,9 @@ use std::path::{Path, PathBuf};
 use internvla_model::tokenize::prompt::{A15Prompt, PromptBuilder, TrainTargets};
 use internvla_model::tokenize::state::{format_state, state_bins, MAX_STATE_DIM};
 use internvla_model::tokenize::template::{ChatTemplate, Message, RenderOptions, Role};
-use internvla_model::tokenize::{action_token, TextTokenizer, TokenizeError, NUM_ACTION_TOKENS, QWEN35_BASE_VOCAB_LEN};
+use internvla_model::tokenize::{
+    action_token, TextTokenizer, TokenizeError, NUM_ACTION_TOKENS, QWEN35_BASE_VOCAB_LEN,
+};
 use serde_json::Value;
 
 fn fixtures() -> PathBuf {
@@ -14,12 +16,14 @@ fn fixtures() -> PathBuf {
 }
 
 fn vectors() -> Value {
-    let text = std::fs::read_to_string(fixtures().join("prompt_vectors.json")).expect("prompt vectors");
+    let text =
+        std::fs::read_to_string(fixtures().join("prompt_vectors.json")).expect("prompt vectors");
     serde_json::from_str(&text).expect("parse")
 }
 
 fn builder(template: &str, enable_thinking: Option<bool>, image_tokens: usize) -> PromptBuilder {
-    let template = ChatTemplate::from_file(fixtures().join(format!("templates/{template}.jinja"))).expect("template");
+    let template = ChatTemplate::from_file(fixtures().join(format!("templates/{template}.jinja")))
+        .expect("template");
     PromptBuilder::from_dir(fixtures().join("qwen_tiny"))
         .expect("qwen_tiny")
         .with_template(template)
@@ -28,8 +32,18 @@ fn builder(template: &str, enable_thinking: Option<bool>, image_tokens: usize) -
 }
 
 fn prompt_of(case: &Value) -> A15Prompt {
-    let state: Vec<f32> = case["state"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
-    let views: Vec<bool> = case["views"].as_array().unwrap().iter().map(|v| v.as_bool().unwrap()).collect();
+    let state: Vec<f32> = case["state"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap() as f32)
+        .collect();
+    let views: Vec<bool> = case["views"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_bool().unwrap())
+        .collect();
     let mut prompt = A15Prompt::new(case["task"].as_str().unwrap(), state)
         .with_mode(case["mode"].as_str().unwrap())
         .with_view_mask(views);
@@ -40,30 +54,63 @@ fn prompt_of(case: &Value) -> A15Prompt {
 }
 
 fn u32s(v: &Value) -> Vec<u32> {
-    v.as_array().unwrap().iter().map(|x| x.as_u64().unwrap() as u32).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap() as u32)
+        .collect()
 }
 
 fn u8s(v: &Value) -> Vec<u8> {
-    v.as_array().unwrap().iter().map(|x| x.as_u64().unwrap() as u8).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap() as u8)
+        .collect()
 }
 
 #[test]
 fn eval_prompts_match_transformers() {
     let v = vectors();
     let mut n = 0;
-    for case in v["cases"].as_array().unwrap().iter().filter(|c| c["kind"] == "eval") {
+    for case in v["cases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["kind"] == "eval")
+    {
         let thinking = case["enable_thinking"].as_bool();
-        let b = builder(case["template"].as_str().unwrap(), thinking, case["image_tokens"].as_u64().unwrap() as usize);
+        let b = builder(
+            case["template"].as_str().unwrap(),
+            thinking,
+            case["image_tokens"].as_u64().unwrap() as usize,
+        );
         let prompt = prompt_of(case);
         let bins = state_bins(&prompt.state, MAX_STATE_DIM).unwrap();
-        let want_bins: Vec<i32> = case["state_bins"].as_array().unwrap().iter().map(|x| x.as_i64().unwrap() as i32).collect();
+        let want_bins: Vec<i32> = case["state_bins"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_i64().unwrap() as i32)
+            .collect();
         assert_eq!(bins, want_bins, "state bins of {:?}", prompt.state);
         let got = b.eval(&prompt).unwrap();
         let want = &case["expected"];
-        let label = format!("{} thinking={thinking:?} task={:?} views={:?}", case["template"], prompt.task, prompt.views);
-        assert_eq!(got.text, want["text"].as_str().unwrap(), "rendered text, {label}");
+        let label = format!(
+            "{} thinking={thinking:?} task={:?} views={:?}",
+            case["template"], prompt.task, prompt.views
+        );
+        assert_eq!(
+            got.text,
+            want["text"].as_str().unwrap(),
+            "rendered text, {label}"
+        );
         assert_eq!(got.input_ids, u32s(&want["input_ids"]), "ids, {label}");
-        assert_eq!(got.attention_mask, u8s(&want["attention_mask"]), "attention mask, {label}");
+        assert_eq!(
+            got.attention_mask,
+            u8s(&want["attention_mask"]),
+            "attention mask, {label}"
+        );
         n += 1;
     }
     assert!(n >= 30, "{n} eval cases");
@@ -73,23 +120,64 @@ fn eval_prompts_match_transformers() {
 fn training_layouts_match_the_reference() {
     let v = vectors();
     let mut modes = std::collections::BTreeSet::new();
-    for case in v["cases"].as_array().unwrap().iter().filter(|c| c["kind"] == "train") {
-        let b = builder(case["template"].as_str().unwrap(), case["enable_thinking"].as_bool(), case["image_tokens"].as_u64().unwrap() as usize);
+    for case in v["cases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["kind"] == "train")
+    {
+        let b = builder(
+            case["template"].as_str().unwrap(),
+            case["enable_thinking"].as_bool(),
+            case["image_tokens"].as_u64().unwrap() as usize,
+        );
         let targets = TrainTargets {
             subtask: case["subtask"].as_str().map(str::to_owned),
-            fast_ids: case["fast_ids"].as_array().map(|a| a.iter().map(|x| x.as_u64().unwrap() as u32).collect()).unwrap_or_default(),
+            fast_ids: case["fast_ids"]
+                .as_array()
+                .map(|a| a.iter().map(|x| x.as_u64().unwrap() as u32).collect())
+                .unwrap_or_default(),
         };
-        let got = b.train(&prompt_of(case), &targets, case["max_length"].as_u64().unwrap() as usize).unwrap();
+        let got = b
+            .train(
+                &prompt_of(case),
+                &targets,
+                case["max_length"].as_u64().unwrap() as usize,
+            )
+            .unwrap();
         let want = &case["expected"];
-        let label = format!("{} subtask={:?} fast={}", case["template"], targets.subtask, targets.fast_ids.len());
+        let label = format!(
+            "{} subtask={:?} fast={}",
+            case["template"],
+            targets.subtask,
+            targets.fast_ids.len()
+        );
         assert_eq!(got.text, want["text"].as_str().unwrap(), "text, {label}");
         assert_eq!(got.input_ids, u32s(&want["input_ids"]), "ids, {label}");
-        assert_eq!(got.attention_mask, u8s(&want["attention_mask"]), "attention, {label}");
-        let labels: Vec<i64> = want["labels"].as_array().unwrap().iter().map(|x| x.as_i64().unwrap()).collect();
+        assert_eq!(
+            got.attention_mask,
+            u8s(&want["attention_mask"]),
+            "attention, {label}"
+        );
+        let labels: Vec<i64> = want["labels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_i64().unwrap())
+            .collect();
         assert_eq!(got.labels, labels, "labels, {label}");
-        let fast_mask: Vec<bool> = want["fast_token_mask"].as_array().unwrap().iter().map(|x| x.as_bool().unwrap()).collect();
+        let fast_mask: Vec<bool> = want["fast_token_mask"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_bool().unwrap())
+            .collect();
         assert_eq!(got.fast_token_mask, fast_mask, "fast mask, {label}");
-        assert_eq!(got.label_mode as i64, want["label_mode"].as_i64().unwrap(), "label mode, {label}");
+        assert_eq!(
+            got.label_mode as i64,
+            want["label_mode"].as_i64().unwrap(),
+            "label mode, {label}"
+        );
         modes.insert(got.label_mode as i64);
     }
     assert_eq!(modes.len(), 4, "all four label modes are covered");
@@ -99,12 +187,23 @@ fn training_layouts_match_the_reference() {
 fn qwen35_small_template_closes_the_think_block_by_default() {
     let prompt = A15Prompt::new("pick", vec![0.0]).with_views(1);
     let closed = builder("qwen3_5_2b", None, 64).eval(&prompt).unwrap();
-    assert!(closed.text.ends_with("<|im_start|>assistant\n<think>\n\n</think>\n\n"), "{}", closed.text);
+    assert!(
+        closed
+            .text
+            .ends_with("<|im_start|>assistant\n<think>\n\n</think>\n\n"),
+        "{}",
+        closed.text
+    );
     let open = builder("qwen3_5_2b", Some(true), 64).eval(&prompt).unwrap();
     assert!(open.text.ends_with("<|im_start|>assistant\n<think>\n"));
     let large = builder("qwen3_5_35b_a3b", None, 64).eval(&prompt).unwrap();
-    assert!(large.text.ends_with("<|im_start|>assistant\n<think>\n"), "large models think by default");
-    let vl = builder("qwen3_vl_instruct", None, 64).eval(&prompt).unwrap();
+    assert!(
+        large.text.ends_with("<|im_start|>assistant\n<think>\n"),
+        "large models think by default"
+    );
+    let vl = builder("qwen3_vl_instruct", None, 64)
+        .eval(&prompt)
+        .unwrap();
     assert!(vl.text.ends_with("<|im_start|>assistant\n"));
     // The whole A1.5 eval prompt, written out (official_model.md §5), with 64 pads per view.
     let want = concat!(
@@ -122,7 +221,11 @@ fn action_tokens_follow_the_base_length() {
     let v = vectors();
     let base = v["base_len"].as_u64().unwrap() as u32;
     let mut tok = TextTokenizer::from_dir(fixtures().join("qwen_tiny")).unwrap();
-    assert_eq!(tok.len() as u32, base, "base length = len(tokenizer) before the extension");
+    assert_eq!(
+        tok.len() as u32,
+        base,
+        "base length = len(tokenizer) before the extension"
+    );
     assert!(tok.action_vocab().is_none());
     let vocab = tok.add_action_tokens().unwrap();
     assert_eq!(vocab.base_len, base);
@@ -140,10 +243,19 @@ fn action_tokens_follow_the_base_length() {
     // Adding again is a no-op.
     assert_eq!(tok.add_action_tokens().unwrap(), vocab);
     // The real Qwen3.5 numbers: 248077..=250124, and the 250368-row official embedding is enough.
-    let real = internvla_model::tokenize::ActionVocab { base_len: QWEN35_BASE_VOCAB_LEN, count: NUM_ACTION_TOKENS };
+    let real = internvla_model::tokenize::ActionVocab {
+        base_len: QWEN35_BASE_VOCAB_LEN,
+        count: NUM_ACTION_TOKENS,
+    };
     assert_eq!(real.last_id(), 250_124);
     assert!(real.check_embedding_rows(250_368).is_ok());
-    assert!(matches!(real.check_embedding_rows(248_320), Err(TokenizeError::EmbeddingRows { rows: 248_320, needed: 250_125 })));
+    assert!(matches!(
+        real.check_embedding_rows(248_320),
+        Err(TokenizeError::EmbeddingRows {
+            rows: 248_320,
+            needed: 250_125
+        })
+    ));
 }
 
 #[test]
@@ -155,14 +267,30 @@ fn saved_tokenizer_with_action_tokens_is_recognized() {
     let back = TextTokenizer::from_file(dir.join("tokenizer.json")).unwrap();
     assert_eq!(back.action_vocab(), Some(vocab));
     // A partial set (here only <robot_action_5>) is refused, as the official code refuses it.
-    let mut json: Value = serde_json::from_str(&std::fs::read_to_string(fixtures().join("qwen_tiny/tokenizer.json")).unwrap()).unwrap();
-    let next = json["added_tokens"].as_array().unwrap().iter().map(|t| t["id"].as_u64().unwrap()).max().unwrap() + 1;
-    json["added_tokens"].as_array_mut().unwrap().push(serde_json::json!({
-        "id": next, "content": "<robot_action_5>", "single_word": false, "lstrip": false,
-        "rstrip": false, "normalized": false, "special": true
-    }));
+    let mut json: Value = serde_json::from_str(
+        &std::fs::read_to_string(fixtures().join("qwen_tiny/tokenizer.json")).unwrap(),
+    )
+    .unwrap();
+    let next = json["added_tokens"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["id"].as_u64().unwrap())
+        .max()
+        .unwrap()
+        + 1;
+    json["added_tokens"]
+        .as_array_mut()
+        .unwrap()
+        .push(serde_json::json!({
+            "id": next, "content": "<robot_action_5>", "single_word": false, "lstrip": false,
+            "rstrip": false, "normalized": false, "special": true
+        }));
     std::fs::write(dir.join("partial.json"), json.to_string()).unwrap();
-    assert!(matches!(TextTokenizer::from_file(dir.join("partial.json")), Err(TokenizeError::ActionTokens(_))));
+    assert!(matches!(
+        TextTokenizer::from_file(dir.join("partial.json")),
+        Err(TokenizeError::ActionTokens(_))
+    ));
 }
 
 #[test]
@@ -178,7 +306,14 @@ fn state_text_of_the_spec() {
 fn bad_prompt_inputs_are_errors() {
     let b = builder("qwen3_5_2b", None, 64);
     let nan = A15Prompt::new("pick", vec![0.0, f32::NAN]);
-    assert!(matches!(b.eval(&nan), Err(TokenizeError::NonFinite { what: "state", index: 1, .. })));
+    assert!(matches!(
+        b.eval(&nan),
+        Err(TokenizeError::NonFinite {
+            what: "state",
+            index: 1,
+            ..
+        })
+    ));
     let inf = A15Prompt::new("pick", vec![f32::INFINITY]);
     assert!(matches!(b.eval(&inf), Err(TokenizeError::NonFinite { .. })));
     // An image pad typed into the task would get image features the processor cannot provide.
@@ -186,10 +321,18 @@ fn bad_prompt_inputs_are_errors() {
     assert!(matches!(b.eval(&injected), Err(TokenizeError::Invalid(_))));
     // An absurd image token count is refused before allocating.
     let huge = builder("qwen3_5_2b", None, 1 << 40);
-    assert!(matches!(huge.eval(&A15Prompt::new("pick", vec![0.0]).with_views(1)), Err(TokenizeError::Invalid(_))));
+    assert!(matches!(
+        huge.eval(&A15Prompt::new("pick", vec![0.0]).with_views(1)),
+        Err(TokenizeError::Invalid(_))
+    ));
     // FAST ids beyond the 2048 action tokens.
-    let targets = TrainTargets { subtask: None, fast_ids: vec![3, NUM_ACTION_TOKENS] };
-    assert!(b.train(&A15Prompt::new("pick", vec![0.0]), &targets, 650).is_err());
+    let targets = TrainTargets {
+        subtask: None,
+        fast_ids: vec![3, NUM_ACTION_TOKENS],
+    };
+    assert!(b
+        .train(&A15Prompt::new("pick", vec![0.0]), &targets, 650)
+        .is_err());
 }
 
 #[test]
@@ -198,22 +341,52 @@ fn bad_template_inputs_are_errors() {
     let t = ChatTemplate::from_file(fixtures().join("templates/qwen3_5_2b.jinja")).unwrap();
     let err = t.render(&[], RenderOptions::default()).unwrap_err();
     assert!(err.to_string().contains("No messages provided."), "{err}");
-    let err = t.render(&[Message::text(Role::System, "s")], RenderOptions::default()).unwrap_err();
-    assert!(err.to_string().contains("No user query found in messages."), "{err}");
-    assert!(matches!(ChatTemplate::from_source("{% if %}"), Err(TokenizeError::Template(_))));
+    let err = t
+        .render(
+            &[Message::text(Role::System, "s")],
+            RenderOptions::default(),
+        )
+        .unwrap_err();
+    assert!(
+        err.to_string().contains("No user query found in messages."),
+        "{err}"
+    );
+    assert!(matches!(
+        ChatTemplate::from_source("{% if %}"),
+        Err(TokenizeError::Template(_))
+    ));
     let dir = scratch("no_template");
-    assert!(matches!(ChatTemplate::from_dir(&dir), Err(TokenizeError::NoChatTemplate { .. })));
+    assert!(matches!(
+        ChatTemplate::from_dir(&dir),
+        Err(TokenizeError::NoChatTemplate { .. })
+    ));
     // tokenizer_config.json may carry the template (older checkpoints), also as a named list.
-    std::fs::write(dir.join("tokenizer_config.json"), r#"{"chat_template": [{"name": "default", "template": "{{ messages[0].content }}"}]}"#).unwrap();
+    std::fs::write(
+        dir.join("tokenizer_config.json"),
+        r#"{"chat_template": [{"name": "default", "template": "{{ messages[0].content }}"}]}"#,
+    )
+    .unwrap();
     let t = ChatTemplate::from_dir(&dir).unwrap();
-    assert_eq!(t.render(&[Message::text(Role::User, "hi")], RenderOptions::default()).unwrap(), "hi");
-    assert!(matches!(TextTokenizer::from_dir(&dir), Err(TokenizeError::Io { .. })));
+    assert_eq!(
+        t.render(&[Message::text(Role::User, "hi")], RenderOptions::default())
+            .unwrap(),
+        "hi"
+    );
+    assert!(matches!(
+        TextTokenizer::from_dir(&dir),
+        Err(TokenizeError::Io { .. })
+    ));
     std::fs::write(dir.join("tokenizer.json"), "{not json").unwrap();
-    assert!(matches!(TextTokenizer::from_dir(&dir), Err(TokenizeError::Tokenizer { .. })));
+    assert!(matches!(
+        TextTokenizer::from_dir(&dir),
+        Err(TokenizeError::Tokenizer { .. })
+    ));
 }
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("tokenize").join(name);
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join("tokenize")
+        .join(name);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir

@@ -40,7 +40,10 @@ pub struct Bundle {
 }
 
 fn bundle_err(path: &Path, msg: impl Into<String>) -> RuntimeError {
-    RuntimeError::Bundle { path: path.display().to_string(), msg: msg.into() }
+    RuntimeError::Bundle {
+        path: path.display().to_string(),
+        msg: msg.into(),
+    }
 }
 
 fn read(path: &Path) -> Result<Vec<u8>> {
@@ -57,22 +60,35 @@ impl Bundle {
         }
         let config_path = dir.join("config.json");
         if !config_path.is_file() {
-            return Err(bundle_err(&dir, "no config.json (the policy config with \"type\": \"internvla_a1_5\")"));
+            return Err(bundle_err(
+                &dir,
+                "no config.json (the policy config with \"type\": \"internvla_a1_5\")",
+            ));
         }
         let config = A15Config::from_path(&config_path)?;
         let vlm_dir = Self::find_vlm(&dir, vlm_dir, &config)?;
         let vlm_config = Qwen35Config::from_path(&vlm_dir)?;
         if vlm_config.vision_config.is_none() {
-            return Err(bundle_err(&vlm_dir, "the VLM config.json has no vision_config: A1.5 needs the Qwen3.5 vision tower"));
+            return Err(bundle_err(
+                &vlm_dir,
+                "the VLM config.json has no vision_config: A1.5 needs the Qwen3.5 vision tower",
+            ));
         }
         let stats_path = dir.join("stats.json");
         if !stats_path.is_file() {
-            return Err(bundle_err(&dir, "no stats.json (normalization statistics per robot)"));
+            return Err(bundle_err(
+                &dir,
+                "no stats.json (normalization statistics per robot)",
+            ));
         }
         let stats_bytes = read(&stats_path)?;
         let stats = Stats::from_json(&String::from_utf8_lossy(&stats_bytes))?;
         let emb_path = dir.join("embodiment.toml");
-        let embodiment = if emb_path.is_file() { Some(Embodiment::from_path(&emb_path)?) } else { None };
+        let embodiment = if emb_path.is_file() {
+            Some(Embodiment::from_path(&emb_path)?)
+        } else {
+            None
+        };
         let weights = dir.join("model.safetensors");
         if !weights.is_file() {
             return Err(bundle_err(&dir, "no model.safetensors"));
@@ -85,8 +101,22 @@ impl Bundle {
             h.update(read(&emb_path)?);
         }
         h.update(header_bytes(&weights)?);
-        let hash: String = h.finalize().iter().take(16).map(|b| format!("{b:02x}")).collect();
-        Ok(Bundle { dir, vlm_dir, config, vlm_config, stats, embodiment, store, hash })
+        let hash: String = h
+            .finalize()
+            .iter()
+            .take(16)
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        Ok(Bundle {
+            dir,
+            vlm_dir,
+            config,
+            vlm_config,
+            stats,
+            embodiment,
+            store,
+            hash,
+        })
     }
 
     fn find_vlm(dir: &Path, given: Option<&Path>, config: &A15Config) -> Result<PathBuf> {
@@ -96,22 +126,37 @@ impl Bundle {
             None => {
                 let named = PathBuf::from(&config.vlm_model_name_or_path);
                 let mut v = vec![dir.join("vlm")];
-                v.push(if named.is_absolute() { named } else { dir.join(named) });
+                v.push(if named.is_absolute() {
+                    named
+                } else {
+                    dir.join(named)
+                });
                 v
             }
         };
         for c in candidates {
             if c.is_dir() {
-                let missing: Vec<&str> = VLM_ASSETS.iter().copied().filter(|f| !c.join(f).is_file()).collect();
-                let has_template = c.join("chat_template.jinja").is_file() || c.join("tokenizer_config.json").is_file();
+                let missing: Vec<&str> = VLM_ASSETS
+                    .iter()
+                    .copied()
+                    .filter(|f| !c.join(f).is_file())
+                    .collect();
+                let has_template = c.join("chat_template.jinja").is_file()
+                    || c.join("tokenizer_config.json").is_file();
                 if missing.is_empty() && has_template {
                     return Ok(c);
                 }
                 let mut what: Vec<String> = missing.iter().map(|s| s.to_string()).collect();
                 if !has_template {
-                    what.push("chat_template.jinja (or tokenizer_config.json with a chat_template)".into());
+                    what.push(
+                        "chat_template.jinja (or tokenizer_config.json with a chat_template)"
+                            .into(),
+                    );
                 }
-                return Err(bundle_err(&c, format!("VLM asset directory lacks {}", what.join(", "))));
+                return Err(bundle_err(
+                    &c,
+                    format!("VLM asset directory lacks {}", what.join(", ")),
+                ));
             }
             tried.push(c);
         }
@@ -131,9 +176,11 @@ fn header_bytes(path: &Path) -> Result<Vec<u8>> {
     use std::io::Read;
     let mut f = std::fs::File::open(path).map_err(|e| RuntimeError::io(path, e))?;
     let mut len = [0u8; 8];
-    f.read_exact(&mut len).map_err(|e| RuntimeError::io(path, e))?;
+    f.read_exact(&mut len)
+        .map_err(|e| RuntimeError::io(path, e))?;
     let n = u64::from_le_bytes(len).min(100 << 20) as usize;
     let mut header = vec![0u8; n];
-    f.read_exact(&mut header).map_err(|e| RuntimeError::io(path, e))?;
+    f.read_exact(&mut header)
+        .map_err(|e| RuntimeError::io(path, e))?;
     Ok([len.to_vec(), header].concat())
 }

@@ -100,28 +100,49 @@ impl Embodiment {
 
     /// Parses and checks TOML text; `origin` names it in errors.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
-        let e: Embodiment = toml::from_str(text).map_err(|e| RuntimeError::Embodiment { origin: origin.into(), msg: e.to_string() })?;
+        let e: Embodiment = toml::from_str(text).map_err(|e| RuntimeError::Embodiment {
+            origin: origin.into(),
+            msg: e.to_string(),
+        })?;
         e.check(origin)?;
         Ok(e)
     }
 
     fn check(&self, origin: &str) -> Result<()> {
-        let bad = |msg: String| Err(RuntimeError::Embodiment { origin: origin.into(), msg });
+        let bad = |msg: String| {
+            Err(RuntimeError::Embodiment {
+                origin: origin.into(),
+                msg,
+            })
+        };
         if self.cameras.is_empty() {
             return bad("cameras is empty: at least one view is needed".into());
         }
         if self.cameras.len() > MAX_VIEWS {
-            return bad(format!("{} cameras given ({}), the model has {MAX_VIEWS} view slots", self.cameras.len(), self.cameras.join(", ")));
+            return bad(format!(
+                "{} cameras given ({}), the model has {MAX_VIEWS} view slots",
+                self.cameras.len(),
+                self.cameras.join(", ")
+            ));
         }
         if !CONTROL_MODES.contains(&self.control_mode.as_str()) {
-            return bad(format!("unknown control_mode \"{}\"; known: {}", self.control_mode, CONTROL_MODES.join(", ")));
+            return bad(format!(
+                "unknown control_mode \"{}\"; known: {}",
+                self.control_mode,
+                CONTROL_MODES.join(", ")
+            ));
         }
-        for (side, reorder) in [("state", &self.state.reorder), ("action", &self.action.reorder)] {
+        for (side, reorder) in [
+            ("state", &self.state.reorder),
+            ("action", &self.action.reorder),
+        ] {
             if let Some(r) = reorder {
                 let mut seen = [false; 32];
                 for &slot in r {
                     if slot >= 32 {
-                        return bad(format!("{side}.reorder slot {slot} is outside the 32 model slots"));
+                        return bad(format!(
+                            "{side}.reorder slot {slot} is outside the 32 model slots"
+                        ));
                     }
                     if std::mem::replace(&mut seen[slot], true) {
                         return bad(format!("{side}.reorder uses slot {slot} twice"));
@@ -131,7 +152,11 @@ impl Embodiment {
         }
         if let (Some(d), Some(r)) = (&self.action.delta, &self.action.reorder) {
             if d.len() != r.len() {
-                return bad(format!("action.delta has {} entries but action.reorder has {}", d.len(), r.len()));
+                return bad(format!(
+                    "action.delta has {} entries but action.reorder has {}",
+                    d.len(),
+                    r.len()
+                ));
             }
         }
         Ok(())
@@ -139,7 +164,10 @@ impl Embodiment {
 
     /// Raw state width, given the stats' width when nothing else says it.
     pub fn state_dim(&self, stats_dim: usize) -> usize {
-        self.state.dim.or(self.state.reorder.as_ref().map(Vec::len)).unwrap_or(stats_dim)
+        self.state
+            .dim
+            .or(self.state.reorder.as_ref().map(Vec::len))
+            .unwrap_or(stats_dim)
     }
 
     /// Raw action width.
@@ -153,9 +181,16 @@ impl Embodiment {
 
     /// The view slot of a camera name, or an error listing the known names.
     pub fn slot_of(&self, camera: &str) -> Result<usize> {
-        self.cameras.iter().position(|c| c == camera).ok_or_else(|| {
-            RuntimeError::Observation(format!("unknown camera \"{camera}\"; this embodiment ({}) has: {}", self.name, self.cameras.join(", ")))
-        })
+        self.cameras
+            .iter()
+            .position(|c| c == camera)
+            .ok_or_else(|| {
+                RuntimeError::Observation(format!(
+                    "unknown camera \"{camera}\"; this embodiment ({}) has: {}",
+                    self.name,
+                    self.cameras.join(", ")
+                ))
+            })
     }
 }
 
@@ -173,5 +208,12 @@ pub fn to_slots(raw: &[f32], reorder: Option<&[usize]>, width: usize) -> Vec<f32
 
 /// Gathers raw values back out of model slots.
 pub fn from_slots(slots: &[f32], reorder: Option<&[usize]>, dim: usize) -> Vec<f32> {
-    (0..dim).map(|i| slots.get(reorder.map_or(i, |r| r[i])).copied().unwrap_or(0.0)).collect()
+    (0..dim)
+        .map(|i| {
+            slots
+                .get(reorder.map_or(i, |r| r[i]))
+                .copied()
+                .unwrap_or(0.0)
+        })
+        .collect()
 }

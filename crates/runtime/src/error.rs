@@ -51,6 +51,9 @@ pub type Result<T, E = RuntimeError> = std::result::Result<T, E>;
 
 impl RuntimeError {
     pub(crate) fn io(path: &std::path::Path, source: std::io::Error) -> Self {
-        RuntimeError::Io { path: path.display().to_string(), source }
+        RuntimeError::Io {
+            path: path.display().to_string(),
+            source,
+        }
     }
 }

@@ -13,11 +13,11 @@ pub mod policy;
 pub mod process;
 pub mod stats;
 
+pub use bundle::Bundle;
 pub use embodiment::Embodiment;
 pub use error::{Result, RuntimeError};
 pub use normalize::{NormalizationMode, Normalizer};
-pub use process::StateActionMap;
-pub use stats::Stats;
-pub use bundle::Bundle;
 pub use observation::{ActionChunk, ChunkHeader, Noise, Observation};
 pub use policy::{Policy, PolicyOptions, PolicyParts, PreparedObservation};
+pub use process::StateActionMap;
+pub use stats::Stats;

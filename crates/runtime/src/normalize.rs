@@ -32,35 +32,65 @@ const EPS: f64 = 1e-6;
 
 impl Normalizer {
     /// Builds from statistics; `what` names the feature in errors; `dim` is the expected width.
-    pub fn new(mode: NormalizationMode, stats: &FeatureStats, dim: usize, what: &str) -> Result<Self> {
+    pub fn new(
+        mode: NormalizationMode,
+        stats: &FeatureStats,
+        dim: usize,
+        what: &str,
+    ) -> Result<Self> {
         let need = |v: &Option<Vec<f64>>, name: &str| -> Result<Vec<f64>> {
-            let v = v.clone().ok_or_else(|| RuntimeError::Stats(format!("{what}: normalization {mode:?} needs \"{name}\", which is missing")))?;
+            let v = v.clone().ok_or_else(|| {
+                RuntimeError::Stats(format!(
+                    "{what}: normalization {mode:?} needs \"{name}\", which is missing"
+                ))
+            })?;
             if v.len() != dim {
-                return Err(RuntimeError::Stats(format!("{what}: \"{name}\" has {} values, the embodiment has {dim} dims", v.len())));
+                return Err(RuntimeError::Stats(format!(
+                    "{what}: \"{name}\" has {} values, the embodiment has {dim} dims",
+                    v.len()
+                )));
             }
             Ok(v)
         };
         let (offset, scale) = match mode {
             NormalizationMode::MeanStd => {
                 let std = need(&stats.std, "std")?;
-                (need(&stats.mean, "mean")?, std.iter().map(|s| s + EPS).collect())
+                (
+                    need(&stats.mean, "mean")?,
+                    std.iter().map(|s| s + EPS).collect(),
+                )
             }
             NormalizationMode::MinMax => {
                 let (lo, hi) = (need(&stats.min, "min")?, need(&stats.max, "max")?);
-                let span = lo.iter().zip(&hi).map(|(l, h)| (h - l + EPS) / 2.0).collect();
+                let span = lo
+                    .iter()
+                    .zip(&hi)
+                    .map(|(l, h)| (h - l + EPS) / 2.0)
+                    .collect();
                 (lo, span)
             }
             NormalizationMode::Q01Q99 => {
                 let (lo, hi) = (need(&stats.q01, "q01")?, need(&stats.q99, "q99")?);
-                let span = lo.iter().zip(&hi).map(|(l, h)| (h - l + EPS) / 2.0).collect();
+                let span = lo
+                    .iter()
+                    .zip(&hi)
+                    .map(|(l, h)| (h - l + EPS) / 2.0)
+                    .collect();
                 (lo, span)
             }
         };
         let range = match (&stats.min, &stats.max) {
-            (Some(lo), Some(hi)) if lo.len() == dim && hi.len() == dim => Some((lo.clone(), hi.clone())),
+            (Some(lo), Some(hi)) if lo.len() == dim && hi.len() == dim => {
+                Some((lo.clone(), hi.clone()))
+            }
             _ => None,
         };
-        Ok(Normalizer { mode, offset, scale, range })
+        Ok(Normalizer {
+            mode,
+            offset,
+            scale,
+            range,
+        })
     }
 
     fn shift(&self) -> f64 {

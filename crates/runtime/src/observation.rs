@@ -63,10 +63,16 @@ pub struct ActionChunk {
 impl ActionChunk {
     /// The raw actions as rows.
     pub fn rows(&self) -> Vec<Vec<f32>> {
-        self.actions.chunks(self.action_dim.max(1)).map(<[f32]>::to_vec).collect()
+        self.actions
+            .chunks(self.action_dim.max(1))
+            .map(<[f32]>::to_vec)
+            .collect()
     }
     /// The model-space actions as rows.
     pub fn model_rows(&self) -> Vec<Vec<f32>> {
-        self.actions_model.chunks(self.model_action_dim.max(1)).map(<[f32]>::to_vec).collect()
+        self.actions_model
+            .chunks(self.model_action_dim.max(1))
+            .map(<[f32]>::to_vec)
+            .collect()
     }
 }

@@ -19,7 +19,10 @@ use crate::process::StateActionMap;
 use internvla_model::policy::{seeded_noise, A15Model, A15Options, SampleContext, SamplerOptions};
 use internvla_model::qwen35::{Positions, RopeFrequencies};
 use internvla_model::tokenize::prompt::{A15Prompt, PromptBuilder};
-use internvla_model::vision::{rope_index, ImagePatches, ImageLayout, ImageTokenIds, Preprocessor, PreprocessorConfig, RgbImage, VisionTower};
+use internvla_model::vision::{
+    rope_index, ImageLayout, ImagePatches, ImageTokenIds, Preprocessor, PreprocessorConfig,
+    RgbImage, VisionTower,
+};
 use internvla_model::weights::{WeightDTypePolicy, WeightLoader};
 use internvla_model::{Device, Tensor};
 use std::collections::BTreeMap;
@@ -49,7 +52,14 @@ pub struct PolicyOptions {
 
 impl Default for PolicyOptions {
     fn default() -> Self {
-        PolicyOptions { device: Device::Cpu, dtype: WeightDTypePolicy::F32, rope: None, sampler: SamplerOptions::default(), embodiment: None, control_hz: None }
+        PolicyOptions {
+            device: Device::Cpu,
+            dtype: WeightDTypePolicy::F32,
+            rope: None,
+            sampler: SamplerOptions::default(),
+            embodiment: None,
+            control_hz: None,
+        }
     }
 }
 
@@ -106,22 +116,57 @@ impl Policy {
     /// Loads a bundle: weights (strict load report), tokenizer and template, preprocessor and
     /// the embodiment (the options' or the bundle's), checked against the statistics.
     pub fn load(bundle: &Bundle, options: PolicyOptions) -> Result<Self> {
-        let embodiment = options.embodiment.clone().or_else(|| bundle.embodiment.clone()).ok_or_else(|| RuntimeError::Bundle {
-            path: bundle.dir.display().to_string(),
-            msg: "no embodiment: the bundle carries no embodiment.toml and none was given".into(),
-        })?;
+        let embodiment = options
+            .embodiment
+            .clone()
+            .or_else(|| bundle.embodiment.clone())
+            .ok_or_else(|| RuntimeError::Bundle {
+                path: bundle.dir.display().to_string(),
+                msg: "no embodiment: the bundle carries no embodiment.toml and none was given"
+                    .into(),
+            })?;
         let cfg = &bundle.config;
-        let map = StateActionMap::new(embodiment, &bundle.stats, cfg.max_state_dim, cfg.max_action_dim)?;
+        let map = StateActionMap::new(
+            embodiment,
+            &bundle.stats,
+            cfg.max_state_dim,
+            cfg.max_action_dim,
+        )?;
         let origin = bundle.vlm_dir.join("config.json").display().to_string();
         let text_cfg = bundle.vlm_config.text(&origin)?;
-        let vision_cfg = bundle.vlm_config.vision_config.clone().ok_or_else(|| RuntimeError::Bundle { path: origin.clone(), msg: "no vision_config".into() })?;
-        let a15 = A15Options { dtype: options.dtype, rope: options.rope, ..Default::default() };
+        let vision_cfg =
+            bundle
+                .vlm_config
+                .vision_config
+                .clone()
+                .ok_or_else(|| RuntimeError::Bundle {
+                    path: origin.clone(),
+                    msg: "no vision_config".into(),
+                })?;
+        let a15 = A15Options {
+            dtype: options.dtype,
+            rope: options.rope,
+            ..Default::default()
+        };
         let loader = WeightLoader::new(bundle.store.clone(), options.device, options.dtype);
         let (model, allow) = A15Model::load_from(&loader, cfg.clone(), &text_cfg, a15)?;
-        let rope = options.rope.unwrap_or(if cfg.constructed_in_bf16() { RopeFrequencies::Bf16Rounded } else { RopeFrequencies::Exact });
-        let visual = VisionTower::load(&loader.root().pp(internvla_model::policy::VLM_PREFIX).pp("model.visual"), &vision_cfg)?.with_rope_frequencies(rope);
+        let rope = options.rope.unwrap_or(if cfg.constructed_in_bf16() {
+            RopeFrequencies::Bf16Rounded
+        } else {
+            RopeFrequencies::Exact
+        });
+        let visual = VisionTower::load(
+            &loader
+                .root()
+                .pp(internvla_model::policy::VLM_PREFIX)
+                .pp("model.visual"),
+            &vision_cfg,
+        )?
+        .with_rope_frequencies(rope);
         loader.finish_strict(&allow)?;
-        let preprocessor = Preprocessor::new(PreprocessorConfig::from_file(bundle.vlm_dir.join("preprocessor_config.json"))?)?;
+        let preprocessor = Preprocessor::new(PreprocessorConfig::from_file(
+            bundle.vlm_dir.join("preprocessor_config.json"),
+        )?)?;
         let (th, tw) = preprocessor.target_size("a 224×224 view", PAD_TO, PAD_TO)?;
         let p = vision_cfg.patch_size;
         let per_view = visual.tokens([1, th / p, tw / p]);
@@ -129,12 +174,30 @@ impl Policy {
         if prompts.image_pad_id() != bundle.vlm_config.image_token_id {
             return Err(RuntimeError::Bundle {
                 path: bundle.vlm_dir.display().to_string(),
-                msg: format!("tokenizer's <|image_pad|> is id {} but config.json says image_token_id {}", prompts.image_pad_id(), bundle.vlm_config.image_token_id),
+                msg: format!(
+                    "tokenizer's <|image_pad|> is id {} but config.json says image_token_id {}",
+                    prompts.image_pad_id(),
+                    bundle.vlm_config.image_token_id
+                ),
             });
         }
         let vc = &bundle.vlm_config;
-        let tokens = ImageTokenIds { image_pad: vc.image_token_id, video_pad: vc.video_token_id, vision_start: vc.vision_start_token_id, vision_end: vc.vision_end_token_id };
-        Ok(Policy::from_parts(PolicyParts { model, visual, preprocessor, prompts, tokens, map, options, bundle_hash: bundle.hash.clone() }))
+        let tokens = ImageTokenIds {
+            image_pad: vc.image_token_id,
+            video_pad: vc.video_token_id,
+            vision_start: vc.vision_start_token_id,
+            vision_end: vc.vision_end_token_id,
+        };
+        Ok(Policy::from_parts(PolicyParts {
+            model,
+            visual,
+            preprocessor,
+            prompts,
+            tokens,
+            map,
+            options,
+            bundle_hash: bundle.hash.clone(),
+        }))
     }
 
     /// A policy from already-built parts.
@@ -184,23 +247,38 @@ impl Policy {
     pub fn prepare(&self, obs: &Observation) -> Result<PreparedObservation> {
         let emb = &self.map.embodiment;
         if obs.views.len() > MAX_VIEWS {
-            return Err(RuntimeError::Observation(format!("{} views given, the model has {MAX_VIEWS} slots", obs.views.len())));
+            return Err(RuntimeError::Observation(format!(
+                "{} views given, the model has {MAX_VIEWS} slots",
+                obs.views.len()
+            )));
         }
         if obs.views.is_empty() {
-            return Err(RuntimeError::Observation(format!("no camera view given; this embodiment has: {}", emb.cameras.join(", "))));
+            return Err(RuntimeError::Observation(format!(
+                "no camera view given; this embodiment has: {}",
+                emb.cameras.join(", ")
+            )));
         }
         let mut slotted: Vec<(usize, &(String, RgbImage))> = Vec::new();
         for view in &obs.views {
             let slot = emb.slot_of(&view.0)?;
             if slotted.iter().any(|(s, _)| *s == slot) {
-                return Err(RuntimeError::Observation(format!("camera \"{}\" is given twice", view.0)));
+                return Err(RuntimeError::Observation(format!(
+                    "camera \"{}\" is given twice",
+                    view.0
+                )));
             }
             slotted.push((slot, view));
         }
         slotted.sort_by_key(|(s, _)| *s);
-        let mode = obs.control_mode.clone().unwrap_or_else(|| emb.control_mode.clone());
+        let mode = obs
+            .control_mode
+            .clone()
+            .unwrap_or_else(|| emb.control_mode.clone());
         if !CONTROL_MODES.contains(&mode.as_str()) {
-            return Err(RuntimeError::Observation(format!("unknown control mode \"{mode}\"; known: {}", CONTROL_MODES.join(", "))));
+            return Err(RuntimeError::Observation(format!(
+                "unknown control mode \"{mode}\"; known: {}",
+                CONTROL_MODES.join(", ")
+            )));
         }
         let state = self.map.prompt_state(&obs.state)?;
         let patches = slotted
@@ -211,7 +289,9 @@ impl Policy {
         for (s, _) in &slotted {
             mask[*s] = true;
         }
-        let prompt = A15Prompt::new(obs.task.clone(), state.clone()).with_mode(mode).with_view_mask(mask);
+        let prompt = A15Prompt::new(obs.task.clone(), state.clone())
+            .with_mode(mode)
+            .with_view_mask(mask);
         let ids = self.prompts.eval(&prompt)?.input_ids;
         let grids: Vec<[usize; 3]> = patches.iter().map(|p| p.grid_thw).collect();
         let labels: Vec<&str> = slotted.iter().map(|(_, (name, _))| name.as_str()).collect();
@@ -219,7 +299,13 @@ impl Policy {
         let layout = ImageLayout::scan(&ids, self.tokens, &grids, &labels, merge)?;
         let rope = rope_index(&ids, self.tokens.image_pad, &grids, merge)?;
         let [t, h, w] = rope.positions;
-        Ok(PreparedObservation { ids, patches, layout, positions: Positions { t, h, w }, prompt_state: state })
+        Ok(PreparedObservation {
+            ids,
+            patches,
+            layout,
+            positions: Positions { t, h, w },
+            prompt_state: state,
+        })
     }
 
     /// One control step with the given noise.
@@ -236,33 +322,56 @@ impl Policy {
             Noise::Seed(s) => seeded_noise(*s, cfg.chunk_size, cfg.max_action_dim, &device)?,
             Noise::Injected(v) => {
                 if v.len() != cfg.chunk_size * cfg.max_action_dim {
-                    return Err(RuntimeError::Observation(format!("noise has {} values, expected {}×{}", v.len(), cfg.chunk_size, cfg.max_action_dim)));
+                    return Err(RuntimeError::Observation(format!(
+                        "noise has {} values, expected {}×{}",
+                        v.len(),
+                        cfg.chunk_size,
+                        cfg.max_action_dim
+                    )));
                 }
                 if v.iter().any(|x| !x.is_finite()) {
-                    return Err(RuntimeError::Observation("noise holds NaN or infinite values".into()));
+                    return Err(RuntimeError::Observation(
+                        "noise holds NaN or infinite values".into(),
+                    ));
                 }
                 Tensor::from_f32(v.clone(), [cfg.chunk_size, cfg.max_action_dim], &device)?
             }
         };
         // 1.–3. Checks, patches, prompt: nothing is computed for a bad observation.
         let mut clock = Instant::now();
-        let PreparedObservation { ids, patches, layout, positions, .. } = self.prepare(obs)?;
+        let PreparedObservation {
+            ids,
+            patches,
+            layout,
+            positions,
+            ..
+        } = self.prepare(obs)?;
         lap("preprocess", &mut clock);
         // 4. Vision features into the pad rows.
         let grids: Vec<[usize; 3]> = patches.iter().map(|p| p.grid_thw).collect();
         let rows: usize = patches.iter().map(|p| p.rows()).sum();
-        let pixels: Vec<f32> = patches.iter().flat_map(|p| p.pixel_values.iter().copied()).collect();
+        let pixels: Vec<f32> = patches
+            .iter()
+            .flat_map(|p| p.pixel_values.iter().copied())
+            .collect();
         let pixels = Tensor::from_f32(pixels, [rows, self.visual.patch_dim()], &device)?;
         let features = self.visual.forward(&pixels, &grids, None)?;
         lap("vision", &mut clock);
         let pad_rows: Vec<usize> = layout.blocks.iter().flat_map(|&(s, n)| s..s + n).collect();
-        let embeds = self.model.vlm_text.embed(&ids)?.scatter_rows(&pad_rows, &features)?;
+        let embeds = self
+            .model
+            .vlm_text
+            .embed(&ids)?
+            .scatter_rows(&pad_rows, &features)?;
         // 5. Prefix.
         let prefix = self.model.prefix(&embeds, &positions, None)?;
         lap("prefix", &mut clock);
         // 6. Denoise.
         let mut ctx = SampleContext::default();
-        let actions_model = self.model.sample(&prefix, &noise, &self.options.sampler, &mut ctx)?.to_vec_f32()?;
+        let actions_model = self
+            .model
+            .sample(&prefix, &noise, &self.options.sampler, &mut ctx)?
+            .to_vec_f32()?;
         timings.insert("foresight".into(), ctx.foresight_ms);
         for (k, ms) in ctx.step_ms.iter().enumerate() {
             timings.insert(format!("step_{k}"), *ms);

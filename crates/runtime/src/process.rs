@@ -29,33 +29,75 @@ pub struct StateActionMap {
 
 impl StateActionMap {
     /// Resolves the embodiment against the statistics and the model widths.
-    pub fn new(embodiment: Embodiment, stats: &Stats, model_state_dim: usize, model_action_dim: usize) -> Result<Self> {
+    pub fn new(
+        embodiment: Embodiment,
+        stats: &Stats,
+        model_state_dim: usize,
+        model_action_dim: usize,
+    ) -> Result<Self> {
         let e = &embodiment;
         let s_stats = stats.concat(&e.robot, &e.state.features)?;
         let a_stats = stats.concat(&e.robot, &e.action.features)?;
-        let width = |f: &crate::stats::FeatureStats| f.mean.as_ref().or(f.min.as_ref()).or(f.q01.as_ref()).map_or(0, Vec::len);
+        let width = |f: &crate::stats::FeatureStats| {
+            f.mean
+                .as_ref()
+                .or(f.min.as_ref())
+                .or(f.q01.as_ref())
+                .map_or(0, Vec::len)
+        };
         let state_dim = e.state_dim(width(&s_stats));
         let action_dim = e.action_dim(width(&a_stats));
-        let bad = |msg: String| RuntimeError::Embodiment { origin: e.name.clone(), msg };
+        let bad = |msg: String| RuntimeError::Embodiment {
+            origin: e.name.clone(),
+            msg,
+        };
         if state_dim > model_state_dim || action_dim > model_action_dim {
             return Err(bad(format!("state dim {state_dim} / action dim {action_dim} exceed the model's {model_state_dim} / {model_action_dim}")));
         }
-        let state_norm = Normalizer::new(e.normalization, &s_stats, state_dim, &format!("{}/{}", e.robot, e.state.features.join("+")))?;
-        let action_norm = Normalizer::new(e.normalization, &a_stats, action_dim, &format!("{}/{}", e.robot, e.action.features.join("+")))?;
-        let mut delta = e.action.delta.clone().unwrap_or_else(|| vec![false; action_dim]);
+        let state_norm = Normalizer::new(
+            e.normalization,
+            &s_stats,
+            state_dim,
+            &format!("{}/{}", e.robot, e.state.features.join("+")),
+        )?;
+        let action_norm = Normalizer::new(
+            e.normalization,
+            &a_stats,
+            action_dim,
+            &format!("{}/{}", e.robot, e.action.features.join("+")),
+        )?;
+        let mut delta = e
+            .action
+            .delta
+            .clone()
+            .unwrap_or_else(|| vec![false; action_dim]);
         if delta.len() != action_dim {
-            return Err(bad(format!("action.delta has {} entries for {action_dim} action dims", delta.len())));
+            return Err(bad(format!(
+                "action.delta has {} entries for {action_dim} action dims",
+                delta.len()
+            )));
         }
         for &g in &e.action.gripper {
             if g >= action_dim {
-                return Err(bad(format!("gripper dim {g} is outside the {action_dim} action dims")));
+                return Err(bad(format!(
+                    "gripper dim {g} is outside the {action_dim} action dims"
+                )));
             }
             delta[g] = false;
         }
         if delta.iter().any(|&d| d) && state_dim != action_dim {
             return Err(bad(format!("delta actions need the state and action dims to match, got {state_dim} and {action_dim}")));
         }
-        Ok(StateActionMap { embodiment, state_norm, action_norm, state_dim, action_dim, model_state_dim, model_action_dim, delta })
+        Ok(StateActionMap {
+            embodiment,
+            state_norm,
+            action_norm,
+            state_dim,
+            action_dim,
+            model_state_dim,
+            model_action_dim,
+            delta,
+        })
     }
 
     /// Checks a raw state: width and finiteness.
@@ -70,7 +112,9 @@ impl StateActionMap {
             )));
         }
         if let Some((i, v)) = state.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(RuntimeError::Observation(format!("state[{i}] is {v}: NaN or infinite values are refused")));
+            return Err(RuntimeError::Observation(format!(
+                "state[{i}] is {v}: NaN or infinite values are refused"
+            )));
         }
         Ok(())
     }
@@ -90,7 +134,9 @@ impl StateActionMap {
         let reorder = self.embodiment.action.reorder.as_deref();
         let mut out = Vec::with_capacity(model_actions.len() / w * self.action_dim);
         for row in model_actions.chunks(w) {
-            let mut a = self.action_norm.unnormalize(&from_slots(row, reorder, self.action_dim));
+            let mut a = self
+                .action_norm
+                .unnormalize(&from_slots(row, reorder, self.action_dim));
             if self.embodiment.action.clip_to_stats {
                 if let Some((lo, hi)) = &self.action_norm.range {
                     for (i, v) in a.iter_mut().enumerate() {

@@ -44,14 +44,23 @@ impl Stats {
     /// Parses stats.json text. Entries that are not feature statistics (e.g. a `count` scalar)
     /// are skipped.
     pub fn from_json(text: &str) -> Result<Self> {
-        let raw: BTreeMap<String, BTreeMap<String, serde_json::Value>> =
-            serde_json::from_str(text).map_err(|e| RuntimeError::Stats(format!("not {{robot: {{feature: {{stat: [..]}}}}}}: {e}")))?;
+        let raw: BTreeMap<String, BTreeMap<String, serde_json::Value>> = serde_json::from_str(text)
+            .map_err(|e| {
+                RuntimeError::Stats(format!("not {{robot: {{feature: {{stat: [..]}}}}}}: {e}"))
+            })?;
         let mut robots = BTreeMap::new();
         for (robot, features) in raw {
             let mut parsed = BTreeMap::new();
             for (key, v) in features {
                 match serde_json::from_value::<FeatureStats>(v) {
-                    Ok(fs) if fs.mean.is_some() || fs.std.is_some() || fs.min.is_some() || fs.max.is_some() || fs.q01.is_some() || fs.q99.is_some() => {
+                    Ok(fs)
+                        if fs.mean.is_some()
+                            || fs.std.is_some()
+                            || fs.min.is_some()
+                            || fs.max.is_some()
+                            || fs.q01.is_some()
+                            || fs.q99.is_some() =>
+                    {
                         parsed.insert(key, fs);
                     }
                     _ => {}
@@ -70,13 +79,19 @@ impl Stats {
     /// The features of `robot` concatenated in order (e.g. split A1 keys), as one block.
     pub fn concat(&self, robot: &str, features: &[String]) -> Result<FeatureStats> {
         let r = self.robots.get(robot).ok_or_else(|| {
-            RuntimeError::Stats(format!("no statistics for robot \"{robot}\"; the file has: {}", self.robots().join(", ")))
+            RuntimeError::Stats(format!(
+                "no statistics for robot \"{robot}\"; the file has: {}",
+                self.robots().join(", ")
+            ))
         })?;
         let mut out = FeatureStats::default();
         for f in features {
             let fs = r.get(f).ok_or_else(|| {
                 let have: Vec<&str> = r.keys().map(String::as_str).collect();
-                RuntimeError::Stats(format!("robot \"{robot}\" has no feature \"{f}\"; it has: {}", have.join(", ")))
+                RuntimeError::Stats(format!(
+                    "robot \"{robot}\" has no feature \"{f}\"; it has: {}",
+                    have.join(", ")
+                ))
             })?;
             for (dst, src) in [
                 (&mut out.mean, &fs.mean),

@@ -8,7 +8,9 @@ use internvla_runtime::{Bundle, Noise, Observation, Policy, PolicyOptions};
 use std::path::PathBuf;
 
 fn case_dir(case: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/policy").join(case)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures/policy")
+        .join(case)
 }
 
 struct Golden {
@@ -21,7 +23,8 @@ impl Golden {
         let dir = case_dir(case);
         Golden {
             bytes: std::fs::read(dir.join("golden.safetensors")).unwrap(),
-            meta: serde_json::from_str(&std::fs::read_to_string(dir.join("golden.json")).unwrap()).unwrap(),
+            meta: serde_json::from_str(&std::fs::read_to_string(dir.join("golden.json")).unwrap())
+                .unwrap(),
         }
     }
     fn view(&self, name: &str) -> (Vec<usize>, Vec<u8>) {
@@ -30,19 +33,35 @@ impl Golden {
         (v.shape().to_vec(), v.data().to_vec())
     }
     fn f32(&self, name: &str) -> Vec<f32> {
-        self.view(name).1.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+        self.view(name)
+            .1
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect()
     }
     fn i64(&self, name: &str) -> Vec<i64> {
-        self.view(name).1.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap())).collect()
+        self.view(name)
+            .1
+            .chunks_exact(8)
+            .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
+            .collect()
     }
     fn observation(&self) -> Observation {
-        let cameras: Vec<String> = self.meta["cameras"].as_array().unwrap().iter().map(|c| c.as_str().unwrap().to_string()).collect();
+        let cameras: Vec<String> = self.meta["cameras"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c.as_str().unwrap().to_string())
+            .collect();
         let views = cameras
             .iter()
             .enumerate()
             .map(|(i, cam)| {
                 let (shape, data) = self.view(&format!("input.view.{i}"));
-                (cam.clone(), RgbImage::new(cam.clone(), shape[0], shape[1], data).unwrap())
+                (
+                    cam.clone(),
+                    RgbImage::new(cam.clone(), shape[0], shape[1], data).unwrap(),
+                )
             })
             .collect();
         Observation {
@@ -63,36 +82,78 @@ impl Golden {
 
 fn max_abs(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len(), "lengths differ");
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 fn run_case(case: &str, foresight: ForesightMode) {
     let g = Golden::open(case);
     let bundle = Bundle::open(case_dir(case), None).unwrap_or_else(|e| panic!("{case}: {e}"));
-    let options = PolicyOptions { sampler: SamplerOptions { schedule: g.schedule(), foresight }, control_hz: Some(30.0), ..Default::default() };
+    let options = PolicyOptions {
+        sampler: SamplerOptions {
+            schedule: g.schedule(),
+            foresight,
+        },
+        control_hz: Some(30.0),
+        ..Default::default()
+    };
     let policy = Policy::load(&bundle, options).unwrap_or_else(|e| panic!("{case}: {e}"));
     let obs = g.observation();
     let prepared = policy.prepare(&obs).unwrap();
-    let want_ids: Vec<u32> = g.i64("pre.prompt_ids").into_iter().map(|v| v as u32).collect();
+    let want_ids: Vec<u32> = g
+        .i64("pre.prompt_ids")
+        .into_iter()
+        .map(|v| v as u32)
+        .collect();
     assert_eq!(prepared.ids, want_ids, "{case}: prompt token ids");
     let pos = g.i64("pre.positions");
     let n = want_ids.len();
-    assert_eq!((&prepared.positions.t[..], &prepared.positions.h[..], &prepared.positions.w[..]), (&pos[..n], &pos[n..2 * n], &pos[2 * n..]), "{case}: positions");
-    let pixels: Vec<f32> = prepared.patches.iter().flat_map(|p| p.pixel_values.iter().copied()).collect();
+    assert_eq!(
+        (
+            &prepared.positions.t[..],
+            &prepared.positions.h[..],
+            &prepared.positions.w[..]
+        ),
+        (&pos[..n], &pos[n..2 * n], &pos[2 * n..]),
+        "{case}: positions"
+    );
+    let pixels: Vec<f32> = prepared
+        .patches
+        .iter()
+        .flat_map(|p| p.pixel_values.iter().copied())
+        .collect();
     let d = max_abs(&pixels, &g.f32("pre.pixel_values"));
     assert!(d <= 1e-5, "{case}: pixel values |Δ| {d:.3e}");
     let d = max_abs(&prepared.prompt_state, &g.f32("pre.state_normalized"));
     assert!(d <= 1e-6, "{case}: normalized state |Δ| {d:.3e}");
-    let chunk = policy.infer_with(&obs, &Noise::Injected(g.f32("input.noise"))).unwrap();
+    let chunk = policy
+        .infer_with(&obs, &Noise::Injected(g.f32("input.noise")))
+        .unwrap();
     let dm = max_abs(&chunk.actions_model, &g.f32("actions.model"));
     let da = max_abs(&chunk.actions, &g.f32("actions.output"));
-    assert!(dm <= 1e-4 && da <= 1e-4, "{case}: actions |Δ| model {dm:.3e}, output {da:.3e}");
+    assert!(
+        dm <= 1e-4 && da <= 1e-4,
+        "{case}: actions |Δ| model {dm:.3e}, output {da:.3e}"
+    );
     assert_eq!(chunk.header.horizon, 50);
     assert_eq!(chunk.header.observation_stamp_ns, Some(123));
     assert_eq!(chunk.header.dt, Some(1.0 / 30.0));
     assert_eq!(chunk.header.bundle_hash.len(), 32);
-    for stage in ["preprocess", "vision", "prefix", "step_0", "step_9", "post", "total"] {
-        assert!(chunk.header.timings_ms.contains_key(stage), "timing {stage}");
+    for stage in [
+        "preprocess",
+        "vision",
+        "prefix",
+        "step_0",
+        "step_9",
+        "post",
+        "total",
+    ] {
+        assert!(
+            chunk.header.timings_ms.contains_key(stage),
+            "timing {stage}"
+        );
     }
     eprintln!("{case} {foresight:?}: pixels ok, ids identical, actions |Δ| model {dm:.2e} output {da:.2e}, {:.0} ms", chunk.header.timings_ms["total"]);
 }
@@ -123,5 +184,8 @@ fn seeded_noise_replays_bit_for_bit() {
     let c = policy.infer_with(&obs, &Noise::Seed(8)).unwrap();
     assert_eq!(a.actions, b.actions, "same seed, same bytes");
     assert_ne!(a.actions, c.actions);
-    assert_eq!((a.header.sequence, b.header.sequence, c.header.sequence), (0, 1, 2));
+    assert_eq!(
+        (a.header.sequence, b.header.sequence, c.header.sequence),
+        (0, 1, 2)
+    );
 }

@@ -18,7 +18,9 @@ gripper = [6, 13]
 "#;
 
 fn stats_json(dim: usize) -> String {
-    let v = |f: &dyn Fn(usize) -> f64| serde_json::to_string(&(0..dim).map(f).collect::<Vec<_>>()).unwrap();
+    let v = |f: &dyn Fn(usize) -> f64| {
+        serde_json::to_string(&(0..dim).map(f).collect::<Vec<_>>()).unwrap()
+    };
     let block = format!(
         r#"{{"mean": {}, "std": {}, "min": {}, "max": {}, "q01": {}, "q99": {}}}"#,
         v(&|i| 0.1 * i as f64),
@@ -28,7 +30,9 @@ fn stats_json(dim: usize) -> String {
         v(&|i| -0.9 - i as f64),
         v(&|i| 0.9 + i as f64)
     );
-    format!(r#"{{"aloha": {{"observation.state": {block}, "action": {block}, "count": {{"n": 5}}}}, "panda": {{}}}}"#)
+    format!(
+        r#"{{"aloha": {{"observation.state": {block}, "action": {block}, "count": {{"n": 5}}}}, "panda": {{}}}}"#
+    )
 }
 
 fn aloha_map() -> StateActionMap {
@@ -38,9 +42,16 @@ fn aloha_map() -> StateActionMap {
 
 #[test]
 fn normalization_modes_round_trip() {
-    let stats = Stats::from_json(&stats_json(3)).unwrap().concat("aloha", &["action".into()]).unwrap();
+    let stats = Stats::from_json(&stats_json(3))
+        .unwrap()
+        .concat("aloha", &["action".into()])
+        .unwrap();
     let x = [0.3f32, -2.0, 4.5];
-    for mode in [NormalizationMode::MeanStd, NormalizationMode::MinMax, NormalizationMode::Q01Q99] {
+    for mode in [
+        NormalizationMode::MeanStd,
+        NormalizationMode::MinMax,
+        NormalizationMode::Q01Q99,
+    ] {
         let n = Normalizer::new(mode, &stats, 3, "action").unwrap();
         let y = n.normalize(&x);
         let back = n.unnormalize(&y);
@@ -53,7 +64,10 @@ fn normalization_modes_round_trip() {
     assert!((n.normalize(&[1.1])[0] - ((1.1f64 - 0.0) / (0.5 + 1e-6)) as f32).abs() < 1e-6);
     let n = Normalizer::new(NormalizationMode::MinMax, &stats, 3, "action").unwrap();
     let y = n.normalize(&[-1.0, 2.0]);
-    assert!((y[0] + 1.0).abs() < 1e-5 && (y[1] - 1.0).abs() < 1e-5, "{y:?}");
+    assert!(
+        (y[0] + 1.0).abs() < 1e-5 && (y[1] - 1.0).abs() < 1e-5,
+        "{y:?}"
+    );
 }
 
 #[test]
@@ -77,8 +91,16 @@ fn actions_are_unreordered_unnormalized_reabsolutized_and_clipped() {
     let reorder = [0usize, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12, 13, 15];
     for i in 0..14 {
         let unnorm = (reorder[i] as f64 / 100.0) * (0.5 + 0.05 * i as f64 + 1e-6) + 0.1 * i as f64;
-        let want = if i == 6 || i == 13 { unnorm.clamp(0.0, 1.0) } else { unnorm + state[i] as f64 };
-        assert!((out[i] as f64 - want).abs() < 1e-4, "dim {i}: {} vs {want}", out[i]);
+        let want = if i == 6 || i == 13 {
+            unnorm.clamp(0.0, 1.0)
+        } else {
+            unnorm + state[i] as f64
+        };
+        assert!(
+            (out[i] as f64 - want).abs() < 1e-4,
+            "dim {i}: {} vs {want}",
+            out[i]
+        );
         assert_eq!(out[i], out[14 + i]);
     }
 }
@@ -100,29 +122,63 @@ fn wrong_state_dimension_and_nan_are_refused() {
 fn missing_stats_key_lists_the_keys_that_exist() {
     let stats = Stats::from_json(&stats_json(14)).unwrap();
     let e = ALOHA.replace("robot = \"aloha\"", "robot = \"franka\"");
-    let err = StateActionMap::new(Embodiment::from_toml(&e, "x").unwrap(), &stats, 32, 32).unwrap_err().to_string();
-    assert!(err.contains("\"franka\"") && err.contains("aloha, panda"), "{err}");
+    let err = StateActionMap::new(Embodiment::from_toml(&e, "x").unwrap(), &stats, 32, 32)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("\"franka\"") && err.contains("aloha, panda"),
+        "{err}"
+    );
     let e = ALOHA.replace("features = [\"action\"]", "features = [\"actions\"]");
-    let err = StateActionMap::new(Embodiment::from_toml(&e, "x").unwrap(), &stats, 32, 32).unwrap_err().to_string();
-    assert!(err.contains("no feature \"actions\"") && err.contains("action, observation.state"), "{err}");
+    let err = StateActionMap::new(Embodiment::from_toml(&e, "x").unwrap(), &stats, 32, 32)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("no feature \"actions\"") && err.contains("action, observation.state"),
+        "{err}"
+    );
 }
 
 #[test]
 fn bad_embodiments_are_refused_with_the_reason() {
     let cases = [
-        (ALOHA.replace("\"cam_right_wrist\"]", "\"cam_right_wrist\", \"cam_low\"]"), "4 cameras"),
-        (ALOHA.replace("control_mode = \"joint\"", "control_mode = \"torque\""), "unknown control_mode \"torque\"; known: joint, end_effector, vqa"),
-        (ALOHA.replace("13, 15]\n[action]", "13, 40]\n[action]"), "slot 40 is outside"),
-        (ALOHA.replace("13, 15]\n[action]", "13, 13]\n[action]"), "slot 13 twice"),
-        (ALOHA.replace("gripper = [6, 13]", "gripper = [6, 13]\ntypo = 1"), "unknown field `typo`"),
-        (ALOHA.replace("delta = [true, ", "delta = ["), "action.delta has 13 entries"),
+        (
+            ALOHA.replace("\"cam_right_wrist\"]", "\"cam_right_wrist\", \"cam_low\"]"),
+            "4 cameras",
+        ),
+        (
+            ALOHA.replace("control_mode = \"joint\"", "control_mode = \"torque\""),
+            "unknown control_mode \"torque\"; known: joint, end_effector, vqa",
+        ),
+        (
+            ALOHA.replace("13, 15]\n[action]", "13, 40]\n[action]"),
+            "slot 40 is outside",
+        ),
+        (
+            ALOHA.replace("13, 15]\n[action]", "13, 13]\n[action]"),
+            "slot 13 twice",
+        ),
+        (
+            ALOHA.replace("gripper = [6, 13]", "gripper = [6, 13]\ntypo = 1"),
+            "unknown field `typo`",
+        ),
+        (
+            ALOHA.replace("delta = [true, ", "delta = ["),
+            "action.delta has 13 entries",
+        ),
     ];
     for (text, want) in cases {
-        let err = Embodiment::from_toml(&text, "bad.toml").map(|_| ()).unwrap_err().to_string();
+        let err = Embodiment::from_toml(&text, "bad.toml")
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
         assert!(err.contains(want), "expected {want:?} in: {err}");
     }
     let e = Embodiment::from_toml(ALOHA, "aloha.toml").unwrap();
     let err = e.slot_of("cam_low").unwrap_err().to_string();
-    assert!(err.contains("cam_high, cam_left_wrist, cam_right_wrist"), "{err}");
+    assert!(
+        err.contains("cam_high, cam_left_wrist, cam_right_wrist"),
+        "{err}"
+    );
     assert_eq!(e.slot_of("cam_left_wrist").unwrap(), 1);
 }

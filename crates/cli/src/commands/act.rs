@@ -89,7 +89,8 @@ pub struct Args {
 }
 
 fn parse_state(s: &str) -> Result<Vec<f32>> {
-    let v: Vec<f32> = crate::io::parse_comma_list(s, |t| format!("state value '{t}' is not a number"))?;
+    let v: Vec<f32> =
+        crate::io::parse_comma_list(s, |t| format!("state value '{t}' is not a number"))?;
     if v.is_empty() {
         bail!("--state is empty");
     }
@@ -101,11 +102,17 @@ pub fn run(args: Args) -> Result<()> {
     let state = parse_state(&args.state)?;
     let mut views = Vec::new();
     for spec in &args.images {
-        let (name, path) = spec.split_once('=').with_context(|| format!("--image {spec}: expected NAME=PATH"))?;
+        let (name, path) = spec
+            .split_once('=')
+            .with_context(|| format!("--image {spec}: expected NAME=PATH"))?;
         let img = RgbImage::open(path).with_context(|| format!("camera {name}"))?;
         views.push((name.to_string(), img));
     }
-    let embodiment = args.embodiment.as_deref().map(Embodiment::from_path).transpose()?;
+    let embodiment = args
+        .embodiment
+        .as_deref()
+        .map(Embodiment::from_path)
+        .transpose()?;
     let bundle = Bundle::open(&args.bundle, args.vlm.as_deref())?;
     let options = PolicyOptions {
         device: Device::parse(&args.device)?,
@@ -133,13 +140,22 @@ pub fn run(args: Args) -> Result<()> {
             let (shape, values) = read_npy_f64(path)?;
             let want = [policy.horizon(), bundle.config.max_action_dim];
             if shape != want {
-                bail!("{}: noise has shape {shape:?}, expected {want:?}", path.display());
+                bail!(
+                    "{}: noise has shape {shape:?}, expected {want:?}",
+                    path.display()
+                );
             }
             Noise::Injected(values.into_iter().map(|v| v as f32).collect())
         }
         None => Noise::Seed(args.seed.unwrap_or(0)),
     };
-    let obs = Observation { views, state, task: args.task.clone(), control_mode: args.mode.clone(), stamp_ns: None };
+    let obs = Observation {
+        views,
+        state,
+        task: args.task.clone(),
+        control_mode: args.mode.clone(),
+        stamp_ns: None,
+    };
     let chunk = policy.infer_with(&obs, &noise)?;
     let json = serde_json::json!({
         "actions": chunk.rows(),

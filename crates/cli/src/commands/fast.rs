@@ -9,7 +9,9 @@ use std::path::{Path, PathBuf};
 use crate::io::{npy_f64_bytes, read_npy_f64, write_atomic, write_output};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use internvla_model::tokenize::fast::{fit, ConfigPolicy, DecodeMode, DecodeNote, FastTokenizer, FitOptions};
+use internvla_model::tokenize::fast::{
+    fit, ConfigPolicy, DecodeMode, DecodeNote, FastTokenizer, FitOptions,
+};
 use serde_json::{json, Value};
 
 /// `internvla fast ...`
@@ -74,16 +76,31 @@ enum FastCommand {
 /// Runs `internvla fast ...`.
 pub fn run(args: FastArgs) -> Result<()> {
     match args.command {
-        FastCommand::Encode { tokenizer, actions, out } => encode(&tokenizer, &actions, out.as_deref()),
-        FastCommand::Decode { tokenizer, ids, horizon, dim, mode, out } => {
-            decode(&tokenizer, &ids, horizon, dim, &mode, &out)
-        }
-        FastCommand::Fit { actions, vocab, scale, out } => fit_command(&actions, vocab, scale, &out),
+        FastCommand::Encode {
+            tokenizer,
+            actions,
+            out,
+        } => encode(&tokenizer, &actions, out.as_deref()),
+        FastCommand::Decode {
+            tokenizer,
+            ids,
+            horizon,
+            dim,
+            mode,
+            out,
+        } => decode(&tokenizer, &ids, horizon, dim, &mode, &out),
+        FastCommand::Fit {
+            actions,
+            vocab,
+            scale,
+            out,
+        } => fit_command(&actions, vocab, scale, &out),
     }
 }
 
 fn encode(tokenizer: &Path, actions: &Path, out: Option<&Path>) -> Result<()> {
-    let fast = FastTokenizer::from_dir(tokenizer).with_context(|| format!("loading FAST tokenizer {}", tokenizer.display()))?;
+    let fast = FastTokenizer::from_dir(tokenizer)
+        .with_context(|| format!("loading FAST tokenizer {}", tokenizer.display()))?;
     let chunks = Chunks::read(actions)?;
     let mut all = Vec::with_capacity(chunks.count);
     for i in 0..chunks.count {
@@ -96,42 +113,76 @@ fn encode(tokenizer: &Path, actions: &Path, out: Option<&Path>) -> Result<()> {
     write_output(out, &(report.to_string() + "\n"))
 }
 
-fn decode(tokenizer: &Path, ids_path: &Path, horizon: Option<usize>, dim: Option<usize>, mode: &str, out: &Path) -> Result<()> {
+fn decode(
+    tokenizer: &Path,
+    ids_path: &Path,
+    horizon: Option<usize>,
+    dim: Option<usize>,
+    mode: &str,
+    out: &Path,
+) -> Result<()> {
     let mode: DecodeMode = mode.parse()?;
     // The official processor fills missing config keys with its constructor defaults.
-    let policy = if mode == DecodeMode::Strict { ConfigPolicy::Strict } else { ConfigPolicy::OfficialDefaults };
-    let fast = FastTokenizer::from_dir_with(tokenizer, policy).with_context(|| format!("loading FAST tokenizer {}", tokenizer.display()))?;
-    let horizon = horizon.or(fast.config().time_horizon).context("--horizon is required (processor_config.json has no time_horizon)")?;
-    let dim = dim.or(fast.config().action_dim).context("--dim is required (processor_config.json has no action_dim)")?;
+    let policy = if mode == DecodeMode::Strict {
+        ConfigPolicy::Strict
+    } else {
+        ConfigPolicy::OfficialDefaults
+    };
+    let fast = FastTokenizer::from_dir_with(tokenizer, policy)
+        .with_context(|| format!("loading FAST tokenizer {}", tokenizer.display()))?;
+    let horizon = horizon
+        .or(fast.config().time_horizon)
+        .context("--horizon is required (processor_config.json has no time_horizon)")?;
+    let dim = dim
+        .or(fast.config().action_dim)
+        .context("--dim is required (processor_config.json has no action_dim)")?;
     let lists = read_ids(ids_path)?;
     let mut values = Vec::with_capacity(lists.len() * horizon * dim);
     let mut notes = Vec::new();
     for (i, ids) in lists.iter().enumerate() {
-        let decoded = fast.decode_signed(ids, horizon, dim, mode).with_context(|| format!("{}: token list {i}", ids_path.display()))?;
+        let decoded = fast
+            .decode_signed(ids, horizon, dim, mode)
+            .with_context(|| format!("{}: token list {i}", ids_path.display()))?;
         match &decoded.note {
             Some(DecodeNote::Zeros(reason)) => {
                 eprintln!("Error decoding tokens: {reason} (list {i}); using zeros");
                 notes.push(json!({"list": i, "zeros": reason}));
             }
-            Some(DecodeNote::Padded { found, expected }) => notes.push(json!({"list": i, "padded": [found, expected]})),
-            Some(DecodeNote::Truncated { found, expected }) => notes.push(json!({"list": i, "truncated": [found, expected]})),
+            Some(DecodeNote::Padded { found, expected }) => {
+                notes.push(json!({"list": i, "padded": [found, expected]}))
+            }
+            Some(DecodeNote::Truncated { found, expected }) => {
+                notes.push(json!({"list": i, "truncated": [found, expected]}))
+            }
             None => {}
         }
         values.extend_from_slice(&decoded.actions);
     }
     write_atomic(out, &npy_f64_bytes(&values, &[lists.len(), horizon, dim])?)?;
-    println!("{}", json!({"out": out.display().to_string(), "chunks": lists.len(), "horizon": horizon, "dim": dim, "notes": notes}));
+    println!(
+        "{}",
+        json!({"out": out.display().to_string(), "chunks": lists.len(), "horizon": horizon, "dim": dim, "notes": notes})
+    );
     Ok(())
 }
 
 fn fit_command(actions: &Path, vocab: usize, scale: f64, out: &Path) -> Result<()> {
     let chunks = Chunks::read(actions)?;
-    let refs: Vec<(&[f64], usize, usize)> = (0..chunks.count).map(|i| (chunks.chunk(i), chunks.horizon, chunks.dim)).collect();
-    let (fast, report) = fit(&refs, FitOptions { scale, vocab_size: vocab })?;
+    let refs: Vec<(&[f64], usize, usize)> = (0..chunks.count)
+        .map(|i| (chunks.chunk(i), chunks.horizon, chunks.dim))
+        .collect();
+    let (fast, report) = fit(
+        &refs,
+        FitOptions {
+            scale,
+            vocab_size: vocab,
+        },
+    )?;
     if let Some(warning) = &report.warning {
         eprintln!("warning: {warning}");
     }
-    fast.save(out).with_context(|| format!("writing {}", out.display()))?;
+    fast.save(out)
+        .with_context(|| format!("writing {}", out.display()))?;
     println!(
         "{}",
         json!({"out": out.display().to_string(), "chunks": report.chunks, "min_token": report.min_token,
@@ -156,12 +207,20 @@ impl Chunks {
         let (count, horizon, dim) = match shape.as_slice() {
             [t, d] => (1, *t, *d),
             [n, t, d] => (*n, *t, *d),
-            other => bail!("{}: shape {other:?}, expected (T, D) or (N, T, D)", path.display()),
+            other => bail!(
+                "{}: shape {other:?}, expected (T, D) or (N, T, D)",
+                path.display()
+            ),
         };
         if count == 0 || horizon == 0 || dim == 0 {
             bail!("{}: shape {shape:?} holds no chunk", path.display());
         }
-        Ok(Self { values, count, horizon, dim })
+        Ok(Self {
+            values,
+            count,
+            horizon,
+            dim,
+        })
     }
 
     fn chunk(&self, i: usize) -> &[f64] {
@@ -172,16 +231,32 @@ impl Chunks {
 
 /// Id lists from JSON: `{"ids": [[...]]}`, `[[...]]` or one flat `[...]`; ids may be negative.
 fn read_ids(path: &Path) -> Result<Vec<Vec<i64>>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let value: Value = serde_json::from_str(&text).with_context(|| format!("{}: malformed JSON", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let value: Value = serde_json::from_str(&text)
+        .with_context(|| format!("{}: malformed JSON", path.display()))?;
     let lists = match &value {
-        Value::Object(map) => map.get("ids").with_context(|| format!("{}: object without \"ids\"", path.display()))?,
+        Value::Object(map) => map
+            .get("ids")
+            .with_context(|| format!("{}: object without \"ids\"", path.display()))?,
         other => other,
     };
-    let Value::Array(items) = lists else { bail!("{}: ids must be a list", path.display()) };
+    let Value::Array(items) = lists else {
+        bail!("{}: ids must be a list", path.display())
+    };
     let as_ids = |v: &Value| -> Result<Vec<i64>> {
-        let Value::Array(ids) = v else { bail!("{}: a token list must be a list of integers", path.display()) };
-        ids.iter().map(|id| id.as_i64().with_context(|| format!("{}: id {id} is not an integer", path.display()))).collect()
+        let Value::Array(ids) = v else {
+            bail!(
+                "{}: a token list must be a list of integers",
+                path.display()
+            )
+        };
+        ids.iter()
+            .map(|id| {
+                id.as_i64()
+                    .with_context(|| format!("{}: id {id} is not an integer", path.display()))
+            })
+            .collect()
     };
     if items.iter().all(Value::is_array) && !items.is_empty() {
         items.iter().map(as_ids).collect()
@@ -189,4 +264,3 @@ fn read_ids(path: &Path) -> Result<Vec<Vec<i64>>> {
         Ok(vec![as_ids(lists)?])
     }
 }
-

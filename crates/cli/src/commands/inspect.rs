@@ -32,8 +32,21 @@ pub fn run(args: Args) -> Result<()> {
     let origin = dir.join("config.json").display().to_string();
     let text = cfg.text(&origin)?;
     println!("checkpoint: {}", dir.display());
-    println!("model_type: {}", cfg.model_type.as_deref().unwrap_or("(none)"));
-    let pattern: String = text.layer_types.iter().map(|t| if *t == LayerType::FullAttention { 'F' } else { 'L' }).collect();
+    println!(
+        "model_type: {}",
+        cfg.model_type.as_deref().unwrap_or("(none)")
+    );
+    let pattern: String = text
+        .layer_types
+        .iter()
+        .map(|t| {
+            if *t == LayerType::FullAttention {
+                'F'
+            } else {
+                'L'
+            }
+        })
+        .collect();
     println!(
         "text: {} layers [{pattern}] (L = Gated DeltaNet, F = full attention), hidden {}, mlp {}, vocab {}, tied head: {}",
         text.num_layers(),
@@ -44,11 +57,20 @@ pub fn run(args: Args) -> Result<()> {
     );
     println!(
         "  attention: {} q heads / {} kv heads × {}, rotary {} dims (θ {}, mrope {:?})",
-        text.num_attention_heads, text.num_key_value_heads, text.head_dim, text.rotary_dim, text.rope_theta, text.mrope_section
+        text.num_attention_heads,
+        text.num_key_value_heads,
+        text.head_dim,
+        text.rotary_dim,
+        text.rope_theta,
+        text.mrope_section
     );
     println!(
         "  gated deltanet: {} key heads × {}, {} value heads × {}, conv kernel {}",
-        text.linear_num_key_heads, text.linear_key_head_dim, text.linear_num_value_heads, text.linear_value_head_dim, text.conv_kernel
+        text.linear_num_key_heads,
+        text.linear_key_head_dim,
+        text.linear_num_value_heads,
+        text.linear_value_head_dim,
+        text.conv_kernel
     );
     match &cfg.vision_config {
         Some(v) => println!(
@@ -57,8 +79,19 @@ pub fn run(args: Args) -> Result<()> {
         ),
         None => println!("vision: none (text-only checkpoint)"),
     }
-    let store = Arc::new(SafetensorsStore::open(dir).with_context(|| format!("reading the weights of {}", dir.display()))?);
-    let files: Vec<String> = store.files().iter().map(|p| p.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default()).collect();
+    let store = Arc::new(
+        SafetensorsStore::open(dir)
+            .with_context(|| format!("reading the weights of {}", dir.display()))?,
+    );
+    let files: Vec<String> = store
+        .files()
+        .iter()
+        .map(|p| {
+            p.file_name()
+                .map(|f| f.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        })
+        .collect();
     println!("files: {} ({})", files.len(), files.join(", "));
     let mut dtypes: BTreeMap<String, usize> = BTreeMap::new();
     for name in store.names() {
@@ -67,7 +100,12 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     let dt: Vec<String> = dtypes.iter().map(|(d, n)| format!("{d} {n}")).collect();
-    println!("tensors: {}, {} ({})", store.len(), human_bytes(store.total_bytes()), dt.join(", "));
+    println!(
+        "tensors: {}, {} ({})",
+        store.len(),
+        human_bytes(store.total_bytes()),
+        dt.join(", ")
+    );
     println!("load report (text model):");
     match Qwen35ForCausalLM::from_store(store, &text, &Device::Cpu, LoadOptions::default()) {
         Ok((_, report)) => {

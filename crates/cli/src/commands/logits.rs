@@ -64,7 +64,9 @@ pub struct Args {
 
 /// Parses "1,2,3" (spaces allowed) into ids.
 pub fn parse_ids(s: &str) -> Result<Vec<u32>> {
-    let ids: Vec<u32> = crate::io::parse_comma_list(s, |t| format!("token id '{t}' is not a non-negative integer"))?;
+    let ids: Vec<u32> = crate::io::parse_comma_list(s, |t| {
+        format!("token id '{t}' is not a non-negative integer")
+    })?;
     if ids.is_empty() {
         bail!("--ids is empty: give at least one token id");
     }
@@ -98,7 +100,11 @@ pub fn run(args: Args) -> Result<()> {
             WeightsArg::Bf16 => WeightDTypePolicy::KeepBf16Matrices,
         },
         text: TextModelOptions {
-            delta_rule: if args.recurrent { DeltaRuleMode::Recurrent } else { DeltaRuleMode::Chunked(64) },
+            delta_rule: if args.recurrent {
+                DeltaRuleMode::Recurrent
+            } else {
+                DeltaRuleMode::Chunked(64)
+            },
             ..Default::default()
         },
     };
@@ -106,22 +112,43 @@ pub fn run(args: Args) -> Result<()> {
     let (text_lm, vlm);
     let mut extra: Vec<(&str, Vec<i64>, Vec<usize>)> = Vec::new();
     let (lm, ids, mut cache, prefill) = if args.images.is_empty() {
-        text_lm = Qwen35ForCausalLM::from_dir(&args.model, &device, options).with_context(|| format!("loading {}", args.model.display()))?.0;
+        text_lm = Qwen35ForCausalLM::from_dir(&args.model, &device, options)
+            .with_context(|| format!("loading {}", args.model.display()))?
+            .0;
         check_vocab(&ids, text_lm.model.config.vocab_size)?;
         let mut cache = text_lm.model.new_cache();
         let prefill = text_lm.forward_ids(&ids, Some(&mut cache), None)?;
         (&text_lm, ids, cache, prefill)
     } else {
-        vlm = Qwen35Vlm::from_dir(&args.model, &device, options).with_context(|| format!("loading {}", args.model.display()))?.0;
-        let opts = ImageOptions { paths: &args.images, preprocessor: args.preprocessor.as_deref(), resize: args.image_resize, pad_to: args.pad_to };
+        vlm = Qwen35Vlm::from_dir(&args.model, &device, options)
+            .with_context(|| format!("loading {}", args.model.display()))?
+            .0;
+        let opts = ImageOptions {
+            paths: &args.images,
+            preprocessor: args.preprocessor.as_deref(),
+            resize: args.image_resize,
+            pad_to: args.pad_to,
+        };
         let patches = images::load(&args.model, vlm.visual.config(), &opts)?;
-        let ids = expand_image_pads(&ids, vlm.tokens.image_pad, &vlm.tokens_per_image(&patches)).context("laying out the image placeholders of --ids")?;
+        let ids = expand_image_pads(&ids, vlm.tokens.image_pad, &vlm.tokens_per_image(&patches))
+            .context("laying out the image placeholders of --ids")?;
         check_vocab(&ids, vlm.lm.model.config.vocab_size)?;
         let mut cache = vlm.lm.model.new_cache();
         let out = vlm.prefill(&ids, &patches, Some(&mut cache), None)?;
-        extra.push(("rope_positions", out.rope.positions.concat(), vec![3, ids.len()]));
+        extra.push((
+            "rope_positions",
+            out.rope.positions.concat(),
+            vec![3, ids.len()],
+        ));
         extra.push(("rope_delta", vec![out.rope.rope_delta], vec![1]));
-        extra.push(("image_grid_thw", patches.iter().flat_map(|p| p.grid_thw.map(|v| v as i64)).collect(), vec![patches.len(), 3]));
+        extra.push((
+            "image_grid_thw",
+            patches
+                .iter()
+                .flat_map(|p| p.grid_thw.map(|v| v as i64))
+                .collect(),
+            vec![patches.len(), 3],
+        ));
         (&vlm.lm, ids, cache, out.logits)
     };
     let vocab = lm.model.config.vocab_size;
@@ -136,9 +163,19 @@ pub fn run(args: Args) -> Result<()> {
     }
     let rows = all_ids.len();
     let ids_i64: Vec<i64> = all_ids.iter().map(|&i| i as i64).collect();
-    let mut arrays = vec![("logits", Array::F32(&logits, vec![rows, vocab])), ("ids", Array::I64(&ids_i64, vec![rows]))];
+    let mut arrays = vec![
+        ("logits", Array::F32(&logits, vec![rows, vocab])),
+        ("ids", Array::I64(&ids_i64, vec![rows])),
+    ];
     arrays.extend(extra.iter().map(|(n, v, s)| (*n, Array::I64(v, s.clone()))));
     write_arrays(&args.out, "logits", &arrays)?;
-    eprintln!("wrote {} rows × {} logits ({} prompt + {} decoded) to {}", rows, vocab, ids.len(), args.decode, args.out.display());
+    eprintln!(
+        "wrote {} rows × {} logits ({} prompt + {} decoded) to {}",
+        rows,
+        vocab,
+        ids.len(),
+        args.decode,
+        args.out.display()
+    );
     Ok(())
 }

@@ -56,17 +56,28 @@ pub struct PromptArgs {
 /// Runs `internvla prompt`.
 pub fn run(args: PromptArgs) -> Result<()> {
     let mut builder = PromptBuilder::from_dir(&args.vlm)
-        .with_context(|| format!("loading tokenizer and chat template from {}", args.vlm.display()))?
+        .with_context(|| {
+            format!(
+                "loading tokenizer and chat template from {}",
+                args.vlm.display()
+            )
+        })?
         .with_image_tokens(args.image_tokens)
         .with_enable_thinking(args.enable_thinking);
     if let Some(path) = &args.template {
-        builder = builder.with_template(ChatTemplate::from_file(path).with_context(|| format!("reading {}", path.display()))?);
+        builder = builder.with_template(
+            ChatTemplate::from_file(path).with_context(|| format!("reading {}", path.display()))?,
+        );
     }
     let views: Vec<bool> = match &args.view_mask {
         Some(mask) => mask.iter().map(|v| *v != 0).collect(),
-        None => (0..MAX_VIEWS.max(args.views)).map(|i| i < args.views).collect(),
+        None => (0..MAX_VIEWS.max(args.views))
+            .map(|i| i < args.views)
+            .collect(),
     };
-    let mut prompt = A15Prompt::new(args.task, args.state).with_mode(args.mode).with_view_mask(views);
+    let mut prompt = A15Prompt::new(args.task, args.state)
+        .with_mode(args.mode)
+        .with_view_mask(views);
     prompt.max_state_dim = args.max_state_dim;
     if let Some(memory) = args.language_memory {
         prompt = prompt.with_language_memory(memory);

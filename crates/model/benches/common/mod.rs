@@ -57,16 +57,28 @@ pub fn baselines<T: serde::de::DeserializeOwned + Default>(script: &str, args: &
         eprintln!("baseline: no Python (set INTERNVLA_PYTHON or run scripts/setup-python.sh); ratios omitted");
         return T::default();
     };
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../python/training").join(script);
-    let out = std::process::Command::new(py).arg(script).args(args).output();
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../python/training")
+        .join(script);
+    let out = std::process::Command::new(py)
+        .arg(script)
+        .args(args)
+        .output();
     match out {
         Ok(o) if o.status.success() => {
             let text = String::from_utf8_lossy(&o.stdout);
-            let line = text.lines().rev().find(|l| l.starts_with('{')).unwrap_or("{}");
+            let line = text
+                .lines()
+                .rev()
+                .find(|l| l.starts_with('{'))
+                .unwrap_or("{}");
             serde_json::from_str(line).unwrap_or_default()
         }
         Ok(o) => {
-            eprintln!("baseline script failed: {}", String::from_utf8_lossy(&o.stderr));
+            eprintln!(
+                "baseline script failed: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
             T::default()
         }
         Err(e) => {
@@ -78,10 +90,17 @@ pub fn baselines<T: serde::de::DeserializeOwned + Default>(script: &str, args: &
 
 /// Prints every Rust case with its GFLOP/s and, where `baseline_of` names a baseline case that
 /// was measured, the baseline time and the speed-up.
-pub fn report(title: &str, baseline: &BTreeMap<String, f64>, baseline_of: impl Fn(&str) -> Vec<(String, String)>) {
+pub fn report(
+    title: &str,
+    baseline: &BTreeMap<String, f64>,
+    baseline_of: impl Fn(&str) -> Vec<(String, String)>,
+) {
     let best = BEST.lock().unwrap_or_else(|p| p.into_inner());
     println!("\n{title} (best of criterion's 10 samples; baselines best of 5 after a warm-up, same run, 2 threads)");
-    println!("{:<34} {:>10} {:>9}   {:<26} {:>10} {:>8}", "case", "rust ms", "GFLOP/s", "baseline", "ms", "speed-up");
+    println!(
+        "{:<34} {:>10} {:>9}   {:<26} {:>10} {:>8}",
+        "case", "rust ms", "GFLOP/s", "baseline", "ms", "speed-up"
+    );
     for (case, (secs, flops)) in best.iter() {
         let gf = flops / secs / 1e9;
         let bl = baseline_of(case);
@@ -90,8 +109,17 @@ pub fn report(title: &str, baseline: &BTreeMap<String, f64>, baseline_of: impl F
         }
         for (label, key) in bl {
             match baseline.get(&key) {
-                Some(b) => println!("{case:<34} {:>10.3} {gf:>9.1}   {label:<26} {:>10.3} {:>7.2}x", secs * 1e3, b * 1e3, b / secs),
-                None => println!("{case:<34} {:>10.3} {gf:>9.1}   {label:<26} {:>10}", secs * 1e3, "n/a"),
+                Some(b) => println!(
+                    "{case:<34} {:>10.3} {gf:>9.1}   {label:<26} {:>10.3} {:>7.2}x",
+                    secs * 1e3,
+                    b * 1e3,
+                    b / secs
+                ),
+                None => println!(
+                    "{case:<34} {:>10.3} {gf:>9.1}   {label:<26} {:>10}",
+                    secs * 1e3,
+                    "n/a"
+                ),
             }
         }
     }

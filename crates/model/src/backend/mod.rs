@@ -145,19 +145,55 @@ pub(crate) trait BackendStorage: Sized {
     fn unary(&self, op: UnaryOp) -> Result<Self>;
     /// `rhs` has `rhs_len` elements and repeats over `self` (whose length is a multiple).
     fn binary(&self, rhs: &Self, op: BinaryOp) -> Result<Self>;
-    fn norm(&self, op: NormOp, row_len: usize, weight: Option<&Self>, bias: Option<&Self>) -> Result<Self>;
+    fn norm(
+        &self,
+        op: NormOp,
+        row_len: usize,
+        weight: Option<&Self>,
+        bias: Option<&Self>,
+    ) -> Result<Self>;
     /// rms_norm(x)·w·silu(gate) over rows of `row_len`.
     fn gated_rms_norm(&self, gate: &Self, weight: &Self, eps: f32, row_len: usize) -> Result<Self>;
     fn softmax_rows(&self, row_len: usize) -> Result<Self>;
     /// Rotate dims [0, rotary_dim) of each head (NeoX pairing i ↔ i + rotary_dim/2) of a
     /// [tokens, heads, head_dim] tensor with per-token cos/sin tables [tokens, rotary_dim].
-    fn rope(&self, cos: &Self, sin: &Self, tokens: usize, heads: usize, head_dim: usize, rotary_dim: usize) -> Result<Self>;
-    fn attention(&self, k: &Self, v: &Self, dims: AttentionDims, mask: &MaskSpec<'_>) -> Result<Self>;
+    fn rope(
+        &self,
+        cos: &Self,
+        sin: &Self,
+        tokens: usize,
+        heads: usize,
+        head_dim: usize,
+        rotary_dim: usize,
+    ) -> Result<Self>;
+    fn attention(
+        &self,
+        k: &Self,
+        v: &Self,
+        dims: AttentionDims,
+        mask: &MaskSpec<'_>,
+    ) -> Result<Self>;
     /// Depthwise causal conv over [len, channels] with weight [channels, kernel] and the last
     /// `kernel` pre-conv inputs as state [kernel, channels]; returns (silu(conv), new state).
-    fn causal_conv1d_silu(&self, weight: &Self, state: Option<&Self>, len: usize, channels: usize, kernel: usize) -> Result<(Self, Self)>;
+    fn causal_conv1d_silu(
+        &self,
+        weight: &Self,
+        state: Option<&Self>,
+        len: usize,
+        channels: usize,
+        kernel: usize,
+    ) -> Result<(Self, Self)>;
     #[allow(clippy::too_many_arguments)]
-    fn gated_delta_rule(&self, k: &Self, v: &Self, g: &Self, beta: &Self, state: Option<&Self>, dims: DeltaRuleDims, mode: DeltaRuleMode) -> Result<(Self, Self)>;
+    fn gated_delta_rule(
+        &self,
+        k: &Self,
+        v: &Self,
+        g: &Self,
+        beta: &Self,
+        state: Option<&Self>,
+        dims: DeltaRuleDims,
+        mode: DeltaRuleMode,
+    ) -> Result<(Self, Self)>;
     fn index_select_rows(&self, ids: &[usize], row_len: usize) -> Result<Self>;
     /// Replaces rows `rows[i]` of self ([n, row_len]) with row i of `src`.
     fn scatter_rows(&self, rows: &[usize], src: &Self, row_len: usize) -> Result<Self>;

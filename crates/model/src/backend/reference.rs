@@ -2,13 +2,24 @@
 //! backends against these; nothing in the model calls them.
 
 /// c[m, n] = a[m, k] · b[k, n] (or b stored [n, k] when `rhs_transposed`), f64 accumulation.
-pub fn matmul(a: &[f32], b: &[f32], m: usize, k: usize, n: usize, rhs_transposed: bool) -> Vec<f32> {
+pub fn matmul(
+    a: &[f32],
+    b: &[f32],
+    m: usize,
+    k: usize,
+    n: usize,
+    rhs_transposed: bool,
+) -> Vec<f32> {
     let mut c = vec![0.0f32; m * n];
     for i in 0..m {
         for j in 0..n {
             let mut acc = 0.0f64;
             for p in 0..k {
-                let bv = if rhs_transposed { b[j * k + p] } else { b[p * n + j] };
+                let bv = if rhs_transposed {
+                    b[j * k + p]
+                } else {
+                    b[p * n + j]
+                };
                 acc += a[i * k + p] as f64 * bv as f64;
             }
             c[i * n + j] = acc as f32;
@@ -40,7 +51,12 @@ pub fn attention(
             let mut scores = vec![f64::NEG_INFINITY; lk];
             for (j, s) in scores.iter_mut().enumerate() {
                 if visible(i, j) {
-                    let dot: f64 = (0..d).map(|x| q[(i * heads + h) * d + x] as f64 * k[(j * kv_heads + kvh) * d + x] as f64).sum();
+                    let dot: f64 = (0..d)
+                        .map(|x| {
+                            q[(i * heads + h) * d + x] as f64
+                                * k[(j * kv_heads + kvh) * d + x] as f64
+                        })
+                        .sum();
                     *s = dot * scale as f64;
                 }
             }
@@ -51,7 +67,9 @@ pub fn attention(
             let e: Vec<f64> = scores.iter().map(|s| (s - max).exp()).collect();
             let sum: f64 = e.iter().sum();
             for x in 0..dv {
-                let acc: f64 = (0..lk).map(|j| e[j] * v[(j * kv_heads + kvh) * dv + x] as f64).sum();
+                let acc: f64 = (0..lk)
+                    .map(|j| e[j] * v[(j * kv_heads + kvh) * dv + x] as f64)
+                    .sum();
                 out[(i * heads + h) * dv + x] = (acc / sum) as f32;
             }
         }
@@ -81,7 +99,10 @@ pub fn gated_delta_rule(
     for h in 0..hv {
         let kh = h / (hv / hk);
         let mut s: Vec<f64> = match state {
-            Some(st) => st[h * dk * dv..(h + 1) * dk * dv].iter().map(|&x| x as f64).collect(),
+            Some(st) => st[h * dk * dv..(h + 1) * dk * dv]
+                .iter()
+                .map(|&x| x as f64)
+                .collect(),
             None => vec![0.0; dk * dv],
         };
         for t in 0..len {
@@ -90,19 +111,26 @@ pub fn gated_delta_rule(
             let vt: Vec<f64> = (0..dv).map(|j| v[(t * hv + h) * dv + j] as f64).collect();
             let (gt, bt) = ((g[t * hv + h] as f64).exp(), beta[t * hv + h] as f64);
             // (I − β k kᵀ) S: subtract β k (kᵀ S).
-            let kts: Vec<f64> = (0..dv).map(|j| (0..dk).map(|i| kt[i] * s[i * dv + j]).sum()).collect();
+            let kts: Vec<f64> = (0..dv)
+                .map(|j| (0..dk).map(|i| kt[i] * s[i * dv + j]).sum())
+                .collect();
             let mut next = vec![0.0f64; dk * dv];
             for i in 0..dk {
                 for j in 0..dv {
-                    next[i * dv + j] = gt * (s[i * dv + j] - bt * kt[i] * kts[j]) + bt * kt[i] * vt[j];
+                    next[i * dv + j] =
+                        gt * (s[i * dv + j] - bt * kt[i] * kts[j]) + bt * kt[i] * vt[j];
                 }
             }
             s = next;
             for j in 0..dv {
-                out[(t * hv + h) * dv + j] = (0..dk).map(|i| qt[i] * s[i * dv + j]).sum::<f64>() as f32;
+                out[(t * hv + h) * dv + j] =
+                    (0..dk).map(|i| qt[i] * s[i * dv + j]).sum::<f64>() as f32;
             }
         }
-        for (o, x) in final_state[h * dk * dv..(h + 1) * dk * dv].iter_mut().zip(&s) {
+        for (o, x) in final_state[h * dk * dv..(h + 1) * dk * dv]
+            .iter_mut()
+            .zip(&s)
+        {
             *o = *x as f32;
         }
     }

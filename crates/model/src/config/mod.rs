@@ -4,7 +4,9 @@
 
 mod qwen35;
 
-pub use qwen35::{LayerType, Qwen35Config, Qwen35TextConfig, Qwen35VisionConfig, RopeParameters, TextModelConfig};
+pub use qwen35::{
+    LayerType, Qwen35Config, Qwen35TextConfig, Qwen35VisionConfig, RopeParameters, TextModelConfig,
+};
 
 use crate::{Error, Result};
 use std::path::Path;
@@ -17,13 +19,20 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
 
 /// Parses JSON text; `origin` names the source in errors.
 pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str, origin: &str) -> Result<T> {
-    serde_json::from_str(text).map_err(|e| Error::Config { path: origin.to_string(), msg: e.to_string() })
+    serde_json::from_str(text).map_err(|e| Error::Config {
+        path: origin.to_string(),
+        msg: e.to_string(),
+    })
 }
 
 /// The text of `config.json` in `path` (a directory) or of the file `path`, and its path for
 /// error messages.
 pub(crate) fn read_config_json(path: &Path) -> Result<(String, String)> {
-    let file = if path.is_dir() { path.join("config.json") } else { path.to_path_buf() };
+    let file = if path.is_dir() {
+        path.join("config.json")
+    } else {
+        path.to_path_buf()
+    };
     let text = std::fs::read_to_string(&file).map_err(|e| Error::io(&file, e))?;
     Ok((text, file.display().to_string()))
 }
@@ -31,7 +40,10 @@ pub(crate) fn read_config_json(path: &Path) -> Result<(String, String)> {
 /// Fails with "`name` must be positive, got 0" for the first zero among `fields`.
 pub(crate) fn require_positive(origin: &str, fields: &[(&str, usize)]) -> Result<()> {
     match fields.iter().find(|(_, v)| *v == 0) {
-        Some((name, _)) => Err(Error::Config { path: origin.to_string(), msg: format!("{name} must be positive, got 0") }),
+        Some((name, _)) => Err(Error::Config {
+            path: origin.to_string(),
+            msg: format!("{name} must be positive, got 0"),
+        }),
         None => Ok(()),
     }
 }

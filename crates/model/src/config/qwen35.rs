@@ -188,7 +188,10 @@ pub struct Qwen35VisionConfig {
 impl Qwen35VisionConfig {
     /// Base of the vision rotary frequencies.
     pub fn rope_theta(&self) -> f64 {
-        self.rope_parameters.as_ref().and_then(|r| r.rope_theta).unwrap_or(10_000.0)
+        self.rope_parameters
+            .as_ref()
+            .and_then(|r| r.rope_theta)
+            .unwrap_or(10_000.0)
     }
 }
 
@@ -249,7 +252,10 @@ impl Qwen35Config {
         } else {
             let text_config: Qwen35TextConfig = super::parse_json(text, origin)?;
             Qwen35Config {
-                model_type: value.get("model_type").and_then(|v| v.as_str()).map(str::to_string),
+                model_type: value
+                    .get("model_type")
+                    .and_then(|v| v.as_str())
+                    .map(str::to_string),
                 tie_word_embeddings: text_config.tie_word_embeddings,
                 text_config,
                 vision_config: None,
@@ -260,8 +266,16 @@ impl Qwen35Config {
             }
         };
         if let Some(mt) = &cfg.model_type {
-            if !matches!(mt.as_str(), "qwen3_5" | "qwen3_5_text" | "qwen3_6" | "qwen3_6_text") {
-                return Err(Error::Config { path: origin.into(), msg: format!("model_type is \"{mt}\", expected \"qwen3_5\" or \"qwen3_5_text\"") });
+            if !matches!(
+                mt.as_str(),
+                "qwen3_5" | "qwen3_5_text" | "qwen3_6" | "qwen3_6_text"
+            ) {
+                return Err(Error::Config {
+                    path: origin.into(),
+                    msg: format!(
+                        "model_type is \"{mt}\", expected \"qwen3_5\" or \"qwen3_5_text\""
+                    ),
+                });
             }
         }
         Ok(cfg)
@@ -269,7 +283,9 @@ impl Qwen35Config {
 
     /// Whether lm_head is tied to embed_tokens (top-level flag first, then the text config's).
     pub fn tied_embeddings(&self) -> bool {
-        self.tie_word_embeddings.or(self.text_config.tie_word_embeddings).unwrap_or(false)
+        self.tie_word_embeddings
+            .or(self.text_config.tie_word_embeddings)
+            .unwrap_or(false)
     }
 
     /// The checked text-model config.
@@ -322,22 +338,25 @@ pub struct TextModelConfig {
 impl TextModelConfig {
     /// Checks and derives: layer types, rotary dim, mrope sections, head divisibility.
     pub fn resolve(c: &Qwen35TextConfig, tied: bool, origin: &str) -> Result<Self> {
-        let bad = |msg: String| Error::Config { path: origin.to_string(), msg };
+        let bad = |msg: String| Error::Config {
+            path: origin.to_string(),
+            msg,
+        };
         super::require_positive(
             origin,
             &[
-            ("vocab_size", c.vocab_size),
-            ("hidden_size", c.hidden_size),
-            ("intermediate_size", c.intermediate_size),
-            ("num_hidden_layers", c.num_hidden_layers),
-            ("num_attention_heads", c.num_attention_heads),
-            ("num_key_value_heads", c.num_key_value_heads),
-            ("head_dim", c.head_dim),
-            ("linear_num_key_heads", c.linear_num_key_heads),
-            ("linear_num_value_heads", c.linear_num_value_heads),
-            ("linear_key_head_dim", c.linear_key_head_dim),
-            ("linear_value_head_dim", c.linear_value_head_dim),
-            ("linear_conv_kernel_dim", c.linear_conv_kernel_dim),
+                ("vocab_size", c.vocab_size),
+                ("hidden_size", c.hidden_size),
+                ("intermediate_size", c.intermediate_size),
+                ("num_hidden_layers", c.num_hidden_layers),
+                ("num_attention_heads", c.num_attention_heads),
+                ("num_key_value_heads", c.num_key_value_heads),
+                ("head_dim", c.head_dim),
+                ("linear_num_key_heads", c.linear_num_key_heads),
+                ("linear_num_value_heads", c.linear_num_value_heads),
+                ("linear_key_head_dim", c.linear_key_head_dim),
+                ("linear_value_head_dim", c.linear_value_head_dim),
+                ("linear_conv_kernel_dim", c.linear_conv_kernel_dim),
             ],
         )?;
         if !c.num_attention_heads.is_multiple_of(c.num_key_value_heads) {
@@ -346,19 +365,29 @@ impl TextModelConfig {
                 c.num_attention_heads, c.num_key_value_heads
             )));
         }
-        if !c.linear_num_value_heads.is_multiple_of(c.linear_num_key_heads) {
+        if !c
+            .linear_num_value_heads
+            .is_multiple_of(c.linear_num_key_heads)
+        {
             return Err(bad(format!(
                 "linear_num_value_heads ({}) must be a multiple of linear_num_key_heads ({})",
                 c.linear_num_value_heads, c.linear_num_key_heads
             )));
         }
         if c.hidden_act != "silu" {
-            return Err(bad(format!("hidden_act \"{}\" is not supported: Qwen3.5 uses \"silu\"", c.hidden_act)));
+            return Err(bad(format!(
+                "hidden_act \"{}\" is not supported: Qwen3.5 uses \"silu\"",
+                c.hidden_act
+            )));
         }
         let layer_types = match &c.layer_types {
             Some(t) => {
                 if t.len() != c.num_hidden_layers {
-                    return Err(bad(format!("layer_types has {} entries but num_hidden_layers is {}", t.len(), c.num_hidden_layers)));
+                    return Err(bad(format!(
+                        "layer_types has {} entries but num_hidden_layers is {}",
+                        t.len(),
+                        c.num_hidden_layers
+                    )));
                 }
                 t.clone()
             }
@@ -367,19 +396,34 @@ impl TextModelConfig {
                     return Err(bad("full_attention_interval must be positive".into()));
                 }
                 (0..c.num_hidden_layers)
-                    .map(|i| if (i + 1) % c.full_attention_interval == 0 { LayerType::FullAttention } else { LayerType::LinearAttention })
+                    .map(|i| {
+                        if (i + 1) % c.full_attention_interval == 0 {
+                            LayerType::FullAttention
+                        } else {
+                            LayerType::LinearAttention
+                        }
+                    })
                     .collect()
             }
         };
         // rope: rope_parameters > rope_scaling (legacy name) > top-level keys > defaults.
-        let rp = c.rope_parameters.clone().or_else(|| c.rope_scaling.clone()).unwrap_or_default();
+        let rp = c
+            .rope_parameters
+            .clone()
+            .or_else(|| c.rope_scaling.clone())
+            .unwrap_or_default();
         if let Some(t) = rp.rope_type.as_deref() {
             if t != "default" && t != "mrope" {
-                return Err(bad(format!("rope_parameters.rope_type \"{t}\" is not supported (expected \"default\")")));
+                return Err(bad(format!(
+                    "rope_parameters.rope_type \"{t}\" is not supported (expected \"default\")"
+                )));
             }
         }
         let rope_theta = rp.rope_theta.or(c.rope_theta).unwrap_or(10000.0);
-        let factor = rp.partial_rotary_factor.or(c.partial_rotary_factor).unwrap_or(0.25);
+        let factor = rp
+            .partial_rotary_factor
+            .or(c.partial_rotary_factor)
+            .unwrap_or(0.25);
         let rotary_dim = (c.head_dim as f64 * factor) as usize;
         if rotary_dim == 0 || !rotary_dim.is_multiple_of(2) || rotary_dim > c.head_dim {
             return Err(bad(format!(
@@ -388,10 +432,11 @@ impl TextModelConfig {
             )));
         }
         let sec = rp.mrope_section.clone().unwrap_or_else(|| vec![11, 11, 10]);
-        let mrope_section: [usize; 3] = sec
-            .as_slice()
-            .try_into()
-            .map_err(|_| bad(format!("rope_parameters.mrope_section must have 3 entries (T, H, W), got {sec:?}")))?;
+        let mrope_section: [usize; 3] = sec.as_slice().try_into().map_err(|_| {
+            bad(format!(
+                "rope_parameters.mrope_section must have 3 entries (T, H, W), got {sec:?}"
+            ))
+        })?;
         if mrope_section.iter().sum::<usize>() != rotary_dim / 2 {
             return Err(bad(format!(
                 "rope_parameters.mrope_section {sec:?} sums to {}, expected rotary_dim/2 = {} (head_dim {} × partial_rotary_factor {factor} / 2)",

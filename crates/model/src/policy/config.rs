@@ -109,9 +109,15 @@ impl A15Config {
     /// Parses and checks the policy config.
     pub fn from_json(text: &str, origin: &str) -> Result<Self> {
         let c: A15Config = parse_json(text, origin)?;
-        let bad = |msg: String| Error::Config { path: origin.into(), msg };
+        let bad = |msg: String| Error::Config {
+            path: origin.into(),
+            msg,
+        };
         if c.kind != "internvla_a1_5" {
-            return Err(bad(format!("type is \"{}\", expected \"internvla_a1_5\"", c.kind)));
+            return Err(bad(format!(
+                "type is \"{}\", expected \"internvla_a1_5\"",
+                c.kind
+            )));
         }
         if !c.tokenize_state {
             return Err(bad("tokenize_state = false (a continuous state token) is not supported: released A1.5 bundles tokenize the state".into()));
@@ -128,7 +134,10 @@ impl A15Config {
             ],
         )?;
         if !c.action_expert_hidden_size.is_multiple_of(2) {
-            return Err(bad(format!("action_expert_hidden_size {} must be even (sin/cos time embedding)", c.action_expert_hidden_size)));
+            return Err(bad(format!(
+                "action_expert_hidden_size {} must be even (sin/cos time embedding)",
+                c.action_expert_hidden_size
+            )));
         }
         Ok(c)
     }

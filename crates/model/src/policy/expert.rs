@@ -30,8 +30,16 @@ pub struct PrefixKv {
 impl PrefixKv {
     /// Positions of suffix tokens `start..start+len`.
     pub fn suffix_positions(&self, start: usize, len: usize) -> Positions {
-        let row = |axis: usize| (0..len).map(|j| self.next_position[axis] + (start + j) as i64).collect();
-        Positions { t: row(0), h: row(1), w: row(2) }
+        let row = |axis: usize| {
+            (0..len)
+                .map(|j| self.next_position[axis] + (start + j) as i64)
+                .collect()
+        };
+        Positions {
+            t: row(0),
+            h: row(1),
+            w: row(2),
+        }
     }
 }
 
@@ -63,7 +71,14 @@ struct Pass<'a> {
 }
 
 impl UnifiedExpert {
-    fn pass(&self, tokens: &Tensor, positions: &Positions, mut p: Pass<'_>, mut taps: Option<&mut Taps>, tag: &str) -> Result<Tensor> {
+    fn pass(
+        &self,
+        tokens: &Tensor,
+        positions: &Positions,
+        mut p: Pass<'_>,
+        mut taps: Option<&mut Taps>,
+        tag: &str,
+    ) -> Result<Tensor> {
         let stack = &self.stack;
         let (cos, sin) = stack.rope.cos_sin(positions, &stack.device())?;
         let mut h = tokens.clone();
@@ -71,7 +86,8 @@ impl UnifiedExpert {
             let x = layer.input_layernorm.forward(&h)?;
             let mixed = match &layer.mixer {
                 Mixer::GatedDeltaNet(gdn) => {
-                    let mut slot: Option<LayerCache> = p.gdn_start.and_then(|s| s.get(i).cloned().flatten());
+                    let mut slot: Option<LayerCache> =
+                        p.gdn_start.and_then(|s| s.get(i).cloned().flatten());
                     let out = gdn.forward(&x, Some(&mut slot), stack.options.delta_rule)?;
                     if let Some(keep) = p.keep.as_deref_mut() {
                         keep.gdn[i] = slot;
@@ -81,7 +97,10 @@ impl UnifiedExpert {
                 Mixer::Attention(attn) => {
                     let inputs = attn.project(&x, &cos, &sin)?;
                     let (key, value) = match p.kv_before.get(i).and_then(|kv| kv.as_ref()) {
-                        Some((k0, v0)) => (Tensor::cat(&[k0, &inputs.key], 0)?, Tensor::cat(&[v0, &inputs.value], 0)?),
+                        Some((k0, v0)) => (
+                            Tensor::cat(&[k0, &inputs.key], 0)?,
+                            Tensor::cat(&[v0, &inputs.value], 0)?,
+                        ),
                         None => (inputs.key.clone(), inputs.value.clone()),
                     };
                     let out = attn.attend(&inputs.query, &key, &value, &inputs.gate, p.mask)?;
@@ -101,9 +120,20 @@ impl UnifiedExpert {
 
     /// The official pass: all suffix tokens [foresight ; actions] from zero GDN state, with the
     /// block-causal mask [S, P + S] (`visible`), returning the normed outputs [S, He].
-    pub fn forward_suffix(&self, suffix: &Tensor, prefix: &PrefixKv, visible: &Tensor, taps: Option<&mut Taps>) -> Result<Tensor> {
+    pub fn forward_suffix(
+        &self,
+        suffix: &Tensor,
+        prefix: &PrefixKv,
+        visible: &Tensor,
+        taps: Option<&mut Taps>,
+    ) -> Result<Tensor> {
         let positions = prefix.suffix_positions(0, suffix.dim(0)?);
-        let pass = Pass { kv_before: &prefix.layers, gdn_start: None, mask: AttentionMask::Visible(visible), keep: None };
+        let pass = Pass {
+            kv_before: &prefix.layers,
+            gdn_start: None,
+            mask: AttentionMask::Visible(visible),
+            keep: None,
+        };
         self.pass(suffix, &positions, pass, taps, "suffix")
     }
 
@@ -112,18 +142,38 @@ impl UnifiedExpert {
     pub fn foresight(&self, foresight: &Tensor, prefix: &PrefixKv) -> Result<ForesightCache> {
         let n = foresight.dim(0)?;
         let layers = self.stack.layers.len();
-        let mut cache = ForesightCache { gdn: vec![None; layers], kv: vec![None; layers], foresight_len: n };
+        let mut cache = ForesightCache {
+            gdn: vec![None; layers],
+            kv: vec![None; layers],
+            foresight_len: n,
+        };
         let positions = prefix.suffix_positions(0, n);
-        let pass = Pass { kv_before: &prefix.layers, gdn_start: None, mask: AttentionMask::None, keep: Some(&mut cache) };
+        let pass = Pass {
+            kv_before: &prefix.layers,
+            gdn_start: None,
+            mask: AttentionMask::None,
+            keep: Some(&mut cache),
+        };
         self.pass(foresight, &positions, pass, None, "foresight")?;
         Ok(cache)
     }
 
     /// The action tokens of one Euler step after the cached foresight: they see the prefix, the
     /// foresight and each other. Returns their normed outputs [chunk, He].
-    pub fn forward_actions(&self, actions: &Tensor, prefix: &PrefixKv, cache: &ForesightCache, taps: Option<&mut Taps>) -> Result<Tensor> {
+    pub fn forward_actions(
+        &self,
+        actions: &Tensor,
+        prefix: &PrefixKv,
+        cache: &ForesightCache,
+        taps: Option<&mut Taps>,
+    ) -> Result<Tensor> {
         let positions = prefix.suffix_positions(cache.foresight_len, actions.dim(0)?);
-        let pass = Pass { kv_before: &cache.kv, gdn_start: Some(&cache.gdn), mask: AttentionMask::None, keep: None };
+        let pass = Pass {
+            kv_before: &cache.kv,
+            gdn_start: Some(&cache.gdn),
+            mask: AttentionMask::None,
+            keep: None,
+        };
         self.pass(actions, &positions, pass, taps, "actions")
     }
 }
@@ -131,7 +181,12 @@ impl UnifiedExpert {
 /// The official suffix mask [S, P + S] for `foresight` + `actions` tokens after `prefix_len`
 /// prefix tokens: every row sees the whole prefix (no FAST tokens at inference); foresight rows
 /// see all foresight; action rows see all foresight and all actions.
-pub fn suffix_visibility(prefix_len: usize, foresight: usize, actions: usize, device: &crate::Device) -> Result<Tensor> {
+pub fn suffix_visibility(
+    prefix_len: usize,
+    foresight: usize,
+    actions: usize,
+    device: &crate::Device,
+) -> Result<Tensor> {
     let s = foresight + actions;
     let cols = prefix_len + s;
     let mut m = vec![1.0f32; s * cols];

@@ -50,7 +50,11 @@ impl ActionHeads {
         let t = t as f64;
         let mut te = vec![0.0f32; 2 * half];
         for i in 0..half {
-            let frac = if half > 1 { i as f64 / (half - 1) as f64 } else { 0.0 };
+            let frac = if half > 1 {
+                i as f64 / (half - 1) as f64
+            } else {
+                0.0
+            };
             let period = self.min_period * (self.max_period / self.min_period).powf(frac);
             let arg = t * (1.0 / period * 2.0 * std::f64::consts::PI);
             te[i] = arg.sin() as f32;
@@ -63,7 +67,8 @@ impl ActionHeads {
     pub fn action_tokens(&self, x_t: &Tensor, time_embedding: &Tensor) -> Result<Tensor> {
         let chunk = x_t.dim(0)?;
         let actions = self.action_in_proj.forward(x_t)?;
-        let te = Tensor::cat(&vec![time_embedding; chunk], 0)?.reshape([chunk, self.expert_hidden])?;
+        let te =
+            Tensor::cat(&vec![time_embedding; chunk], 0)?.reshape([chunk, self.expert_hidden])?;
         let joint = Tensor::cat(&[&actions, &te], 1)?;
         let hidden = self.action_time_mlp_in.forward(&joint)?.silu()?;
         self.action_time_mlp_out.forward(&hidden)

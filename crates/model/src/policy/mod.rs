@@ -14,7 +14,9 @@ pub use heads::ActionHeads;
 pub use sampler::{seeded_noise, step_times, ForesightMode, SamplerOptions, TimeSchedule};
 
 use crate::config::{LayerType, TextModelConfig};
-use crate::qwen35::{ForwardContext, Positions, Qwen35TextModel, RopeFrequencies, Taps, TextModelOptions};
+use crate::qwen35::{
+    ForwardContext, Positions, Qwen35TextModel, RopeFrequencies, Taps, TextModelOptions,
+};
 use crate::weights::{LoadReport, SafetensorsStore, WeightDTypePolicy, WeightLoader};
 use crate::{DeltaRuleMode, Device, Error, Result, Tensor};
 use std::sync::Arc;
@@ -24,7 +26,12 @@ pub const VLM_PREFIX: &str = "model.qwen3_5_with_expert.qwen3_5";
 /// Checkpoint prefix of the expert.
 pub const EXPERT_PREFIX: &str = "model.qwen3_5_with_expert.action_expert";
 /// Tensors a bundle may carry that inference never reads (the WAN video branch, MTP heads).
-pub const IGNORED_FOR_ACTIONS: &[&str] = &["model.learnable_to_wan_proj.*", "model._wan_grid_sizes", "model.qwen3_5_with_expert.qwen3_5.mtp.*", "mtp.*"];
+pub const IGNORED_FOR_ACTIONS: &[&str] = &[
+    "model.learnable_to_wan_proj.*",
+    "model._wan_grid_sizes",
+    "model.qwen3_5_with_expert.qwen3_5.mtp.*",
+    "mtp.*",
+];
 
 /// How a policy is loaded and computed.
 #[derive(Clone, Copy, Debug)]
@@ -40,7 +47,11 @@ pub struct A15Options {
 
 impl Default for A15Options {
     fn default() -> Self {
-        A15Options { dtype: WeightDTypePolicy::F32, rope: None, delta_rule: DeltaRuleMode::Chunked(64) }
+        A15Options {
+            dtype: WeightDTypePolicy::F32,
+            rope: None,
+            delta_rule: DeltaRuleMode::Chunked(64),
+        }
     }
 }
 
@@ -73,7 +84,13 @@ pub struct SampleContext<'a> {
 impl A15Model {
     /// Loads the VLM text stack, the expert and the heads from a bundle's safetensors. Vision
     /// tensors (`…qwen3_5.model.visual.*`) are left for the vision tower's own loader.
-    pub fn load(store: Arc<SafetensorsStore>, config: A15Config, vlm: &TextModelConfig, device: &Device, options: A15Options) -> Result<(Self, LoadReport)> {
+    pub fn load(
+        store: Arc<SafetensorsStore>,
+        config: A15Config,
+        vlm: &TextModelConfig,
+        device: &Device,
+        options: A15Options,
+    ) -> Result<(Self, LoadReport)> {
         let loader = WeightLoader::new(store.clone(), *device, options.dtype);
         let (model, mut allow) = Self::load_from(&loader, config, vlm, options)?;
         allow.push("model.qwen3_5_with_expert.qwen3_5.model.visual.*");
@@ -83,9 +100,21 @@ impl A15Model {
 
     /// Loads through an existing loader (the caller adds the vision tower and finishes the
     /// report); returns the model and the allow-list of unread tensors.
-    pub fn load_from(loader: &WeightLoader, config: A15Config, vlm: &TextModelConfig, options: A15Options) -> Result<(Self, Vec<&'static str>)> {
-        let rope = options.rope.unwrap_or(if config.constructed_in_bf16() { RopeFrequencies::Bf16Rounded } else { RopeFrequencies::Exact });
-        let text_options = TextModelOptions { delta_rule: options.delta_rule, rope_frequencies: rope };
+    pub fn load_from(
+        loader: &WeightLoader,
+        config: A15Config,
+        vlm: &TextModelConfig,
+        options: A15Options,
+    ) -> Result<(Self, Vec<&'static str>)> {
+        let rope = options.rope.unwrap_or(if config.constructed_in_bf16() {
+            RopeFrequencies::Bf16Rounded
+        } else {
+            RopeFrequencies::Exact
+        });
+        let text_options = TextModelOptions {
+            delta_rule: options.delta_rule,
+            rope_frequencies: rope,
+        };
         let root = loader.root();
         check_expert_heads(loader.store(), vlm, &config)?;
         // The tied embedding: `save_model` keeps the lexicographically smallest name of shared
@@ -102,19 +131,43 @@ impl A15Model {
         if rows < vlm.vocab_size {
             return Err(Error::Config {
                 path: "vlm config.json".into(),
-                msg: format!("the checkpoint's embedding has {rows} rows, fewer than the VLM vocab_size {}", vlm.vocab_size),
+                msg: format!(
+                    "the checkpoint's embedding has {rows} rows, fewer than the VLM vocab_size {}",
+                    vlm.vocab_size
+                ),
             });
         }
-        let vlm = &TextModelConfig { vocab_size: rows, ..vlm.clone() };
+        let vlm = &TextModelConfig {
+            vocab_size: rows,
+            ..vlm.clone()
+        };
         let embed = vlm_root.get_alias(&embed_names, &[vlm.vocab_size, vlm.hidden_size])?;
-        let mut vlm_text = Qwen35TextModel::load(&vlm_root.pp("model.language_model"), vlm, &[], text_options)?;
+        let mut vlm_text =
+            Qwen35TextModel::load(&vlm_root.pp("model.language_model"), vlm, &[], text_options)?;
         vlm_text.embed_tokens = Some(embed);
         let expert_cfg = config.expert_config(vlm);
-        let expert = UnifiedExpert { stack: Qwen35TextModel::load(&root.pp(EXPERT_PREFIX), &expert_cfg, &[], text_options)? };
+        let expert = UnifiedExpert {
+            stack: Qwen35TextModel::load(&root.pp(EXPERT_PREFIX), &expert_cfg, &[], text_options)?,
+        };
         let heads = ActionHeads::load(&root.pp("model"), &config)?;
         // Whichever embedding name was not read is the other half of the tie.
-        let allow = [IGNORED_FOR_ACTIONS, &["model.qwen3_5_with_expert.qwen3_5.lm_head.weight", "model.qwen3_5_with_expert.qwen3_5.model.language_model.embed_tokens.weight"]].concat();
-        Ok((A15Model { config, vlm_text, expert, heads }, allow))
+        let allow = [
+            IGNORED_FOR_ACTIONS,
+            &[
+                "model.qwen3_5_with_expert.qwen3_5.lm_head.weight",
+                "model.qwen3_5_with_expert.qwen3_5.model.language_model.embed_tokens.weight",
+            ],
+        ]
+        .concat();
+        Ok((
+            A15Model {
+                config,
+                vlm_text,
+                expert,
+                heads,
+            },
+            allow,
+        ))
     }
 
     /// Device of the weights.
@@ -124,23 +177,47 @@ impl A15Model {
 
     /// Runs the prefix (input embeddings with image features already in place, and their 3-row
     /// positions) through the VLM once and keeps the full-attention layers' K/V.
-    pub fn prefix(&self, embeds: &Tensor, positions: &Positions, taps: Option<&mut Taps>) -> Result<PrefixKv> {
+    pub fn prefix(
+        &self,
+        embeds: &Tensor,
+        positions: &Positions,
+        taps: Option<&mut Taps>,
+    ) -> Result<PrefixKv> {
         let mut cache = self.vlm_text.new_cache();
-        let mut ctx = ForwardContext { positions, cache: Some(&mut cache), taps };
+        let mut ctx = ForwardContext {
+            positions,
+            cache: Some(&mut cache),
+            taps,
+        };
         self.vlm_text.forward(embeds, &mut ctx)?;
         let layers = (0..self.vlm_text.layers.len())
             .map(|i| cache.key_value(i).map(|(k, v)| (k.clone(), v.clone())))
             .collect();
         let max = |row: &[i64]| row.iter().copied().max().unwrap_or(-1) + 1;
-        Ok(PrefixKv { layers, len: positions.len(), next_position: [max(&positions.t), max(&positions.h), max(&positions.w)] })
+        Ok(PrefixKv {
+            layers,
+            len: positions.len(),
+            next_position: [max(&positions.t), max(&positions.h), max(&positions.w)],
+        })
     }
 
     /// Denoises `noise` [chunk, max_action_dim] into normalized actions of the same shape.
-    pub fn sample(&self, prefix: &PrefixKv, noise: &Tensor, options: &SamplerOptions, ctx: &mut SampleContext<'_>) -> Result<Tensor> {
+    pub fn sample(
+        &self,
+        prefix: &PrefixKv,
+        noise: &Tensor,
+        options: &SamplerOptions,
+        ctx: &mut SampleContext<'_>,
+    ) -> Result<Tensor> {
         let mut taps = ctx.taps.as_deref_mut();
         let cfg = &self.config;
         if noise.dims() != [cfg.chunk_size, cfg.max_action_dim] {
-            return Err(Error::Input(format!("noise must be [{}, {}], got {:?}", cfg.chunk_size, cfg.max_action_dim, noise.dims())));
+            return Err(Error::Input(format!(
+                "noise must be [{}, {}], got {:?}",
+                cfg.chunk_size,
+                cfg.max_action_dim,
+                noise.dims()
+            )));
         }
         let device = self.device();
         let foresight = &self.heads.foresight_tokens;
@@ -152,7 +229,11 @@ impl A15Model {
             ForesightMode::Cached => Some(self.expert.foresight(foresight, prefix)?),
             ForesightMode::Recompute => None,
         };
-        ctx.foresight_ms = if cached.is_some() { start.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
+        ctx.foresight_ms = if cached.is_some() {
+            start.elapsed().as_secs_f64() * 1e3
+        } else {
+            0.0
+        };
         let n_fore = foresight.dim(0)?;
         let visible = suffix_visibility(prefix.len, n_fore, cfg.chunk_size, &device)?;
         let (times, dt) = step_times(cfg.num_inference_steps, options.schedule);
@@ -165,12 +246,17 @@ impl A15Model {
                 Some(c) => self.expert.forward_actions(&actions, prefix, c, None)?,
                 None => {
                     let suffix = Tensor::cat(&[foresight, &actions], 0)?;
-                    self.expert.forward_suffix(&suffix, prefix, &visible, None)?.narrow(0, n_fore, cfg.chunk_size)?
+                    self.expert
+                        .forward_suffix(&suffix, prefix, &visible, None)?
+                        .narrow(0, n_fore, cfg.chunk_size)?
                 }
             };
             let v = self.heads.velocity(&out)?;
             if let Some(tp) = taps.as_deref_mut() {
-                tp.record(format!("step.{k}.t"), &Tensor::from_f32(vec![t], [1], &device)?);
+                tp.record(
+                    format!("step.{k}.t"),
+                    &Tensor::from_f32(vec![t], [1], &device)?,
+                );
                 tp.record(format!("step.{k}.time_embedding"), &te);
                 tp.record(format!("step.{k}.x"), &x);
                 tp.record(format!("step.{k}.velocity"), &v);
@@ -184,10 +270,23 @@ impl A15Model {
 
 /// The expert's attention must have the VLM's K/V layout (heads × head_dim) for the joint
 /// softmax; a bundle whose expert was built otherwise is refused before anything is computed.
-fn check_expert_heads(store: &SafetensorsStore, vlm: &TextModelConfig, config: &A15Config) -> Result<()> {
-    let Some(layer) = vlm.layer_types.iter().position(|t| *t == LayerType::FullAttention) else { return Ok(()) };
+fn check_expert_heads(
+    store: &SafetensorsStore,
+    vlm: &TextModelConfig,
+    config: &A15Config,
+) -> Result<()> {
+    let Some(layer) = vlm
+        .layer_types
+        .iter()
+        .position(|t| *t == LayerType::FullAttention)
+    else {
+        return Ok(());
+    };
     let name = format!("{EXPERT_PREFIX}.layers.{layer}.self_attn.k_proj.weight");
-    let want = [vlm.num_key_value_heads * vlm.head_dim, config.action_expert_hidden_size];
+    let want = [
+        vlm.num_key_value_heads * vlm.head_dim,
+        config.action_expert_hidden_size,
+    ];
     match store.record(&name) {
         Some(r) if r.shape != want => Err(Error::Config {
             path: "config.json".into(),

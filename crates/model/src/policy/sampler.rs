@@ -66,5 +66,9 @@ pub fn step_times(steps: usize, schedule: TimeSchedule) -> (Vec<f32>, f32) {
 
 /// Seeded standard-normal noise [chunk, dim]: the same seed gives the same bytes.
 pub fn seeded_noise(seed: u64, chunk: usize, dim: usize, device: &Device) -> Result<Tensor> {
-    Tensor::from_f32(SeededRng::new(seed).normal_f32(chunk * dim), [chunk, dim], device)
+    Tensor::from_f32(
+        SeededRng::new(seed).normal_f32(chunk * dim),
+        [chunk, dim],
+        device,
+    )
 }

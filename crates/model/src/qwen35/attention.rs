@@ -45,7 +45,12 @@ pub struct AttentionInputs {
 impl GatedAttention {
     /// Loads under `w` (= `layers.N.self_attn`).
     pub fn load(w: &WeightHandle<'_>, cfg: &TextModelConfig) -> Result<Self> {
-        let (h, heads, kv, hd) = (cfg.hidden_size, cfg.num_attention_heads, cfg.num_key_value_heads, cfg.head_dim);
+        let (h, heads, kv, hd) = (
+            cfg.hidden_size,
+            cfg.num_attention_heads,
+            cfg.num_key_value_heads,
+            cfg.head_dim,
+        );
         let bias = cfg.attention_bias;
         Ok(GatedAttention {
             q_proj: Linear::load(&w.pp("q_proj"), 2 * heads * hd, h, bias)?,
@@ -68,30 +73,63 @@ impl GatedAttention {
         let qg = self.q_proj.forward(x)?.reshape([len, self.heads, 2 * hd])?;
         let query = qg.narrow(2, 0, hd)?;
         let gate = qg.narrow(2, hd, hd)?.reshape([len, self.heads * hd])?;
-        let query = self.q_norm.forward(&query)?.rope(cos, sin, self.rotary_dim)?;
+        let query = self
+            .q_norm
+            .forward(&query)?
+            .rope(cos, sin, self.rotary_dim)?;
         let key = self.k_proj.forward(x)?.reshape([len, self.kv_heads, hd])?;
         let key = self.k_norm.forward(&key)?.rope(cos, sin, self.rotary_dim)?;
         let value = self.v_proj.forward(x)?.reshape([len, self.kv_heads, hd])?;
-        Ok(AttentionInputs { query, key, value, gate })
+        Ok(AttentionInputs {
+            query,
+            key,
+            value,
+            gate,
+        })
     }
 
     /// Steps 4–5 over the given keys/values: attention, sigmoid gate, o_proj.
-    pub fn attend(&self, query: &Tensor, key: &Tensor, value: &Tensor, gate: &Tensor, mask: AttentionMask<'_>) -> Result<Tensor> {
+    pub fn attend(
+        &self,
+        query: &Tensor,
+        key: &Tensor,
+        value: &Tensor,
+        gate: &Tensor,
+        mask: AttentionMask<'_>,
+    ) -> Result<Tensor> {
         let len = query.dim(0)?;
         let scale = 1.0 / (self.head_dim as f32).sqrt();
-        let out = Tensor::attention(query, key, value, mask, scale)?.reshape([len, self.heads * self.head_dim])?;
+        let out = Tensor::attention(query, key, value, mask, scale)?
+            .reshape([len, self.heads * self.head_dim])?;
         self.o_proj.forward(&out.mul(&gate.sigmoid()?)?)
     }
 
     /// Causal self-attention of x [L, hidden] after the cached tokens of `layer` (if any).
-    pub fn forward(&self, x: &Tensor, cos: &Tensor, sin: &Tensor, cache: Option<(&mut HybridCache, usize)>) -> Result<Tensor> {
-        let AttentionInputs { query, key, value, gate } = self.project(x, cos, sin)?;
+    pub fn forward(
+        &self,
+        x: &Tensor,
+        cos: &Tensor,
+        sin: &Tensor,
+        cache: Option<(&mut HybridCache, usize)>,
+    ) -> Result<Tensor> {
+        let AttentionInputs {
+            query,
+            key,
+            value,
+            gate,
+        } = self.project(x, cos, sin)?;
         let len = query.dim(0)?;
         let (key, value) = match cache {
             Some((c, layer)) => c.append_kv(layer, key, value)?,
             None => (key, value),
         };
         let offset = key.dim(0)? - len;
-        self.attend(&query, &key, &value, &gate, AttentionMask::Causal { offset })
+        self.attend(
+            &query,
+            &key,
+            &value,
+            &gate,
+            AttentionMask::Causal { offset },
+        )
     }
 }

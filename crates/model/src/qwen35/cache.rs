@@ -37,7 +37,11 @@ pub struct HybridCache {
 impl HybridCache {
     /// An empty cache for `num_layers` layers.
     pub fn new(num_layers: usize) -> Self {
-        HybridCache { layers: vec![None; num_layers], seq_len: 0, rope_delta: 0 }
+        HybridCache {
+            layers: vec![None; num_layers],
+            seq_len: 0,
+            rope_delta: 0,
+        }
     }
 
     /// The next text position (seq_len + rope_delta).
@@ -54,13 +58,24 @@ impl HybridCache {
     }
 
     /// Appends new K/V rows to a full-attention layer's cache; returns the whole K/V.
-    pub(crate) fn append_kv(&mut self, layer: usize, key: Tensor, value: Tensor) -> Result<(Tensor, Tensor)> {
+    pub(crate) fn append_kv(
+        &mut self,
+        layer: usize,
+        key: Tensor,
+        value: Tensor,
+    ) -> Result<(Tensor, Tensor)> {
         let (k, v) = match self.layers.get(layer).cloned().flatten() {
-            Some(LayerCache::Full { key: k0, value: v0 }) => (Tensor::cat(&[&k0, &key], 0)?, Tensor::cat(&[&v0, &value], 0)?),
+            Some(LayerCache::Full { key: k0, value: v0 }) => (
+                Tensor::cat(&[&k0, &key], 0)?,
+                Tensor::cat(&[&v0, &value], 0)?,
+            ),
             _ => (key, value),
         };
         if let Some(slot) = self.layers.get_mut(layer) {
-            *slot = Some(LayerCache::Full { key: k.clone(), value: v.clone() });
+            *slot = Some(LayerCache::Full {
+                key: k.clone(),
+                value: v.clone(),
+            });
         }
         Ok((k, v))
     }
@@ -68,7 +83,10 @@ impl HybridCache {
     /// The Gated DeltaNet state of a layer, if it has run.
     pub fn linear_state(&self, layer: usize) -> Option<(&Tensor, &Tensor)> {
         match self.layers.get(layer)? {
-            Some(LayerCache::Linear { conv_state, recurrent_state }) => Some((conv_state, recurrent_state)),
+            Some(LayerCache::Linear {
+                conv_state,
+                recurrent_state,
+            }) => Some((conv_state, recurrent_state)),
             _ => None,
         }
     }

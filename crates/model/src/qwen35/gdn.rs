@@ -37,12 +37,20 @@ pub struct GatedDeltaNet {
 impl GatedDeltaNet {
     /// Loads under `w` (= `layers.N.linear_attn`).
     pub fn load(w: &WeightHandle<'_>, cfg: &TextModelConfig) -> Result<Self> {
-        let (hk, hv, dk, dv) = (cfg.linear_num_key_heads, cfg.linear_num_value_heads, cfg.linear_key_head_dim, cfg.linear_value_head_dim);
+        let (hk, hv, dk, dv) = (
+            cfg.linear_num_key_heads,
+            cfg.linear_num_value_heads,
+            cfg.linear_key_head_dim,
+            cfg.linear_value_head_dim,
+        );
         let (key_dim, value_dim) = (hk * dk, hv * dv);
         let conv_dim = 2 * key_dim + value_dim;
         let h = cfg.hidden_size;
         let kernel = cfg.conv_kernel;
-        let conv_weight = w.pp("conv1d").get_f32("weight", &[conv_dim, 1, kernel])?.reshape([conv_dim, kernel])?;
+        let conv_weight = w
+            .pp("conv1d")
+            .get_f32("weight", &[conv_dim, 1, kernel])?
+            .reshape([conv_dim, kernel])?;
         let neg_decay_rate = w.get_f32("A_log", &[hv])?.exp()?.neg()?;
         Ok(GatedDeltaNet {
             in_proj_qkv: Linear::load(&w.pp("in_proj_qkv"), conv_dim, h, false)?,
@@ -65,11 +73,19 @@ impl GatedDeltaNet {
     /// x [L, hidden] (already input-normed) → [L, hidden]. With a cache the conv and recurrent
     /// states continue from it and are replaced by the new ones. Single tokens always use the
     /// recurrence; longer inputs use `mode`.
-    pub fn forward(&self, x: &Tensor, cache: Option<&mut Option<LayerCache>>, mode: DeltaRuleMode) -> Result<Tensor> {
+    pub fn forward(
+        &self,
+        x: &Tensor,
+        cache: Option<&mut Option<LayerCache>>,
+        mode: DeltaRuleMode,
+    ) -> Result<Tensor> {
         let len = x.dim(0)?;
         let (key_dim, value_dim) = (self.k_heads * self.k_dim, self.v_heads * self.v_dim);
         let previous = match cache.as_deref() {
-            Some(Some(LayerCache::Linear { conv_state, recurrent_state })) => Some((conv_state.clone(), recurrent_state.clone())),
+            Some(Some(LayerCache::Linear {
+                conv_state,
+                recurrent_state,
+            })) => Some((conv_state.clone(), recurrent_state.clone())),
             _ => None,
         };
         // 1. Projections; the short conv runs over [q | k | v] only.
@@ -77,24 +93,48 @@ impl GatedDeltaNet {
         let z = self.in_proj_z.forward(x)?;
         let b = self.in_proj_b.forward(x)?;
         let a = self.in_proj_a.forward(x)?;
-        let (conv, conv_state) = mixed.causal_conv1d_silu(&self.conv_weight, previous.as_ref().map(|p| &p.0))?;
+        let (conv, conv_state) =
+            mixed.causal_conv1d_silu(&self.conv_weight, previous.as_ref().map(|p| &p.0))?;
         // 2. Split heads; L2-normalise q and k, scale q.
-        let q = conv.narrow(1, 0, key_dim)?.reshape([len, self.k_heads, self.k_dim])?.l2_norm(1e-6)?;
+        let q = conv
+            .narrow(1, 0, key_dim)?
+            .reshape([len, self.k_heads, self.k_dim])?
+            .l2_norm(1e-6)?;
         let q = q.affine(1.0 / (self.k_dim as f32).sqrt(), 0.0)?;
-        let k = conv.narrow(1, key_dim, key_dim)?.reshape([len, self.k_heads, self.k_dim])?.l2_norm(1e-6)?;
-        let v = conv.narrow(1, 2 * key_dim, value_dim)?.reshape([len, self.v_heads, self.v_dim])?;
+        let k = conv
+            .narrow(1, key_dim, key_dim)?
+            .reshape([len, self.k_heads, self.k_dim])?
+            .l2_norm(1e-6)?;
+        let v = conv
+            .narrow(1, 2 * key_dim, value_dim)?
+            .reshape([len, self.v_heads, self.v_dim])?;
         // 3. Write strength and log-decay per value head.
         let beta = b.sigmoid()?;
-        let g = a.add(&self.dt_bias)?.softplus()?.mul(&self.neg_decay_rate)?;
+        let g = a
+            .add(&self.dt_bias)?
+            .softplus()?
+            .mul(&self.neg_decay_rate)?;
         // 4. The delta rule.
-        let mode = if len == 1 { DeltaRuleMode::Recurrent } else { mode };
-        let (o, state) = Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, previous.as_ref().map(|p| &p.1), mode)?;
+        let mode = if len == 1 {
+            DeltaRuleMode::Recurrent
+        } else {
+            mode
+        };
+        let (o, state) =
+            Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, previous.as_ref().map(|p| &p.1), mode)?;
         if let Some(slot) = cache {
-            *slot = Some(LayerCache::Linear { conv_state, recurrent_state: state });
+            *slot = Some(LayerCache::Linear {
+                conv_state,
+                recurrent_state: state,
+            });
         }
         // 5. Gated RMSNorm per value head, then out_proj.
         let rows = len * self.v_heads;
-        let o = o.reshape([rows, self.v_dim])?.gated_rms_norm(&z.reshape([rows, self.v_dim])?, &self.norm_weight, self.eps)?;
+        let o = o.reshape([rows, self.v_dim])?.gated_rms_norm(
+            &z.reshape([rows, self.v_dim])?,
+            &self.norm_weight,
+            self.eps,
+        )?;
         self.out_proj.forward(&o.reshape([len, value_dim])?)
     }
 }

@@ -47,7 +47,11 @@ pub struct LoadOptions {
 impl Qwen35ForCausalLM {
     /// Loads a Hugging Face Qwen3.5 checkpoint directory (config.json + safetensors, single or
     /// sharded). Fails with the whole load report if anything does not match.
-    pub fn from_dir(dir: impl AsRef<Path>, device: &Device, options: LoadOptions) -> Result<(Self, LoadReport)> {
+    pub fn from_dir(
+        dir: impl AsRef<Path>,
+        device: &Device,
+        options: LoadOptions,
+    ) -> Result<(Self, LoadReport)> {
         let dir = dir.as_ref();
         let cfg = Qwen35Config::from_path(dir)?;
         let text_cfg = cfg.text(&dir.join("config.json").display().to_string())?;
@@ -56,17 +60,37 @@ impl Qwen35ForCausalLM {
     }
 
     /// Loads from an opened store with a resolved config.
-    pub fn from_store(store: Arc<SafetensorsStore>, cfg: &TextModelConfig, device: &Device, options: LoadOptions) -> Result<(Self, LoadReport)> {
+    pub fn from_store(
+        store: Arc<SafetensorsStore>,
+        cfg: &TextModelConfig,
+        device: &Device,
+        options: LoadOptions,
+    ) -> Result<(Self, LoadReport)> {
         let loader = WeightLoader::new(store.clone(), *device, options.dtype);
         let root = loader.root();
         // VLM checkpoints nest the text stack under model.language_model; CausalLM under model.
-        let prefix = if store.names().any(|n| n.starts_with("model.language_model.")) { "model.language_model" } else { "model" };
-        let model = Qwen35TextModel::load(&root.pp(prefix), cfg, &["embed_tokens.weight"], options.text)?;
+        let prefix = if store
+            .names()
+            .any(|n| n.starts_with("model.language_model."))
+        {
+            "model.language_model"
+        } else {
+            "model"
+        };
+        let model = Qwen35TextModel::load(
+            &root.pp(prefix),
+            cfg,
+            &["embed_tokens.weight"],
+            options.text,
+        )?;
         let mut allow: Vec<&str> = IGNORED_FOR_TEXT.to_vec();
         let lm_head = if cfg.tie_word_embeddings {
             // A tied checkpoint may still carry a copy of the head; it is not read.
             allow.push("lm_head.weight");
-            model.embed_tokens.clone().ok_or_else(|| Error::Msg("tied head without embeddings".into()))?
+            model
+                .embed_tokens
+                .clone()
+                .ok_or_else(|| Error::Msg("tied head without embeddings".into()))?
         } else {
             root.get("lm_head.weight", &[cfg.vocab_size, cfg.hidden_size])?
         };
@@ -81,11 +105,20 @@ impl Qwen35ForCausalLM {
 
     /// Runs token ids after whatever the cache holds (text positions continue from
     /// `cache.next_position()`), returning logits [L, vocab].
-    pub fn forward_ids(&self, ids: &[u32], cache: Option<&mut HybridCache>, taps: Option<&mut Taps>) -> Result<Tensor> {
+    pub fn forward_ids(
+        &self,
+        ids: &[u32],
+        cache: Option<&mut HybridCache>,
+        taps: Option<&mut Taps>,
+    ) -> Result<Tensor> {
         let embeds = self.model.embed(ids)?;
         let start = cache.as_ref().map(|c| c.next_position()).unwrap_or(0);
         let positions = Positions::text(start, ids.len());
-        let mut ctx = ForwardContext { positions: &positions, cache, taps };
+        let mut ctx = ForwardContext {
+            positions: &positions,
+            cache,
+            taps,
+        };
         let hidden = self.model.forward(&embeds, &mut ctx)?;
         let logits = self.logits(&hidden)?;
         if let Some(t) = ctx.taps.as_deref_mut() {

@@ -19,7 +19,11 @@ impl Positions {
     /// Text positions start..start+len on all three axes.
     pub fn text(start: i64, len: usize) -> Self {
         let v: Vec<i64> = (0..len as i64).map(|i| start + i).collect();
-        Positions { t: v.clone(), h: v.clone(), w: v }
+        Positions {
+            t: v.clone(),
+            h: v.clone(),
+            w: v,
+        }
     }
 
     /// Number of tokens.
@@ -60,7 +64,12 @@ pub struct MultimodalRope {
 
 impl MultimodalRope {
     /// Frequencies θ^(−2j/rotary_dim) for j < rotary_dim/2, with the interleaved axis map.
-    pub fn new(theta: f64, rotary_dim: usize, mrope_section: [usize; 3], rounding: RopeFrequencies) -> Self {
+    pub fn new(
+        theta: f64,
+        rotary_dim: usize,
+        mrope_section: [usize; 3],
+        rounding: RopeFrequencies,
+    ) -> Self {
         let half = rotary_dim / 2;
         let inv_freq = (0..half)
             .map(|j| {
@@ -84,7 +93,11 @@ impl MultimodalRope {
                 }
             })
             .collect();
-        MultimodalRope { inv_freq, rotary_dim, axis_of_freq }
+        MultimodalRope {
+            inv_freq,
+            rotary_dim,
+            axis_of_freq,
+        }
     }
 
     /// Rotated dims per head.
@@ -124,6 +137,9 @@ impl MultimodalRope {
                 sin[row + j + half] = s as f32;
             }
         }
-        Ok((Tensor::from_f32(cos, [n, self.rotary_dim], device)?, Tensor::from_f32(sin, [n, self.rotary_dim], device)?))
+        Ok((
+            Tensor::from_f32(cos, [n, self.rotary_dim], device)?,
+            Tensor::from_f32(sin, [n, self.rotary_dim], device)?,
+        ))
     }
 }

@@ -42,7 +42,10 @@ pub struct TextModelOptions {
 
 impl Default for TextModelOptions {
     fn default() -> Self {
-        TextModelOptions { delta_rule: DeltaRuleMode::Chunked(64), rope_frequencies: RopeFrequencies::Exact }
+        TextModelOptions {
+            delta_rule: DeltaRuleMode::Chunked(64),
+            rope_frequencies: RopeFrequencies::Exact,
+        }
     }
 }
 
@@ -91,20 +94,32 @@ impl DecoderLayer {
     pub fn load(w: &WeightHandle<'_>, cfg: &TextModelConfig, kind: LayerType) -> Result<Self> {
         let (h, eps) = (cfg.hidden_size, cfg.rms_norm_eps);
         let mixer = match kind {
-            LayerType::LinearAttention => Mixer::GatedDeltaNet(GatedDeltaNet::load(&w.pp("linear_attn"), cfg)?),
-            LayerType::FullAttention => Mixer::Attention(GatedAttention::load(&w.pp("self_attn"), cfg)?),
+            LayerType::LinearAttention => {
+                Mixer::GatedDeltaNet(GatedDeltaNet::load(&w.pp("linear_attn"), cfg)?)
+            }
+            LayerType::FullAttention => {
+                Mixer::Attention(GatedAttention::load(&w.pp("self_attn"), cfg)?)
+            }
         };
         Ok(DecoderLayer {
             input_layernorm: RmsNorm::zero_centered(&w.pp("input_layernorm"), h, eps)?,
             mixer,
-            post_attention_layernorm: RmsNorm::zero_centered(&w.pp("post_attention_layernorm"), h, eps)?,
+            post_attention_layernorm: RmsNorm::zero_centered(
+                &w.pp("post_attention_layernorm"),
+                h,
+                eps,
+            )?,
             mlp: Mlp::load(&w.pp("mlp"), h, cfg.intermediate_size)?,
         })
     }
 
     /// The MLP half: h + MLP(RMSNorm_post(h)).
     pub fn mlp_residual(&self, h: &Tensor) -> Result<Tensor> {
-        h.add(&self.mlp.forward(&self.post_attention_layernorm.forward(h)?)?)
+        h.add(
+            &self
+                .mlp
+                .forward(&self.post_attention_layernorm.forward(h)?)?,
+        )
     }
 }
 
@@ -129,8 +144,17 @@ pub struct Qwen35TextModel {
 impl Qwen35TextModel {
     /// Loads the stack under `w` (e.g. `model.language_model` or `model`); `embed_names` are
     /// the alternative names of the embedding under `w` (empty for a stack without one).
-    pub fn load(w: &WeightHandle<'_>, cfg: &TextModelConfig, embed_names: &[&str], options: TextModelOptions) -> Result<Self> {
-        let embed_tokens = if embed_names.is_empty() { None } else { Some(w.get_alias(embed_names, &[cfg.vocab_size, cfg.hidden_size])?) };
+    pub fn load(
+        w: &WeightHandle<'_>,
+        cfg: &TextModelConfig,
+        embed_names: &[&str],
+        options: TextModelOptions,
+    ) -> Result<Self> {
+        let embed_tokens = if embed_names.is_empty() {
+            None
+        } else {
+            Some(w.get_alias(embed_names, &[cfg.vocab_size, cfg.hidden_size])?)
+        };
         let layers = cfg
             .layer_types
             .iter()
@@ -141,7 +165,12 @@ impl Qwen35TextModel {
             embed_tokens,
             layers,
             norm: RmsNorm::zero_centered(&w.pp("norm"), cfg.hidden_size, cfg.rms_norm_eps)?,
-            rope: MultimodalRope::new(cfg.rope_theta, cfg.rotary_dim, cfg.mrope_section, options.rope_frequencies),
+            rope: MultimodalRope::new(
+                cfg.rope_theta,
+                cfg.rotary_dim,
+                cfg.mrope_section,
+                options.rope_frequencies,
+            ),
             config: cfg.clone(),
             options,
             device: w.device(),
@@ -160,7 +189,9 @@ impl Qwen35TextModel {
         }
         match &self.embed_tokens {
             Some(e) => e.embedding(ids),
-            None => Err(crate::Error::Msg("this stack has no embeddings (an action expert); pass embeddings".into())),
+            None => Err(crate::Error::Msg(
+                "this stack has no embeddings (an action expert); pass embeddings".into(),
+            )),
         }
     }
 
@@ -169,7 +200,10 @@ impl Qwen35TextModel {
     pub fn forward(&self, embeds: &Tensor, ctx: &mut ForwardContext<'_>) -> Result<Tensor> {
         let len = embeds.dim(0)?;
         if ctx.positions.len() != len {
-            return Err(crate::Error::Shape(format!("{} position ids for {len} tokens", ctx.positions.len())));
+            return Err(crate::Error::Shape(format!(
+                "{} position ids for {len} tokens",
+                ctx.positions.len()
+            )));
         }
         let (cos, sin) = self.rope.cos_sin(ctx.positions, &self.device)?;
         let mut h = embeds.clone();
@@ -181,7 +215,9 @@ impl Qwen35TextModel {
                     let slot = ctx.cache.as_deref_mut().and_then(|c| c.layers.get_mut(i));
                     gdn.forward(&x, slot, self.options.delta_rule)?
                 }
-                Mixer::Attention(attn) => attn.forward(&x, &cos, &sin, ctx.cache.as_deref_mut().map(|c| (c, i)))?,
+                Mixer::Attention(attn) => {
+                    attn.forward(&x, &cos, &sin, ctx.cache.as_deref_mut().map(|c| (c, i)))?
+                }
             };
             ctx.tap(|| format!("layer.{i}.mixer"), &mixed);
             h = layer.mlp_residual(&h.add(&mixed)?)?;

@@ -139,7 +139,9 @@ pub enum TokenizeError {
         vocab_size: usize,
     },
     /// Strict decode: the BPE pieces do not form valid UTF-8.
-    #[error("FAST decode: the tokens' bytes are not valid UTF-8 (first bad byte at offset {offset})")]
+    #[error(
+        "FAST decode: the tokens' bytes are not valid UTF-8 (first bad byte at offset {offset})"
+    )]
     InvalidUtf8 {
         /// Byte offset of the first invalid sequence.
         offset: usize,
@@ -176,10 +178,16 @@ pub type Result<T, E = TokenizeError> = std::result::Result<T, E>;
 
 impl TokenizeError {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Self::Io { path: path.into(), source }
+        Self::Io {
+            path: path.into(),
+            source,
+        }
     }
 
     pub(crate) fn tokenizer(what: impl Into<String>, err: impl std::fmt::Display) -> Self {
-        Self::Tokenizer { what: what.into(), message: err.to_string() }
+        Self::Tokenizer {
+            what: what.into(),
+            message: err.to_string(),
+        }
     }
 }

@@ -29,4 +29,6 @@ pub mod template;
 pub mod text;
 
 pub use error::{Result, TokenizeError};
-pub use text::{action_token, ActionVocab, TextTokenizer, NUM_ACTION_TOKENS, QWEN35_BASE_VOCAB_LEN};
+pub use text::{
+    action_token, ActionVocab, TextTokenizer, NUM_ACTION_TOKENS, QWEN35_BASE_VOCAB_LEN,
+};

@@ -124,11 +124,18 @@ impl A15Prompt {
     }
 
     fn messages(&self, user_text: String, assistant: Option<String>) -> Vec<Message> {
-        let mut parts: Vec<ContentPart> = (0..self.num_images()).map(|_| ContentPart::Image).collect();
+        let mut parts: Vec<ContentPart> =
+            (0..self.num_images()).map(|_| ContentPart::Image).collect();
         parts.push(ContentPart::Text { text: user_text });
-        let mut messages = vec![Message::text(Role::System, SYSTEM_MESSAGE), Message::parts(Role::User, parts)];
+        let mut messages = vec![
+            Message::text(Role::System, SYSTEM_MESSAGE),
+            Message::parts(Role::User, parts),
+        ];
         if let Some(text) = assistant {
-            messages.push(Message::parts(Role::Assistant, vec![ContentPart::Text { text }]));
+            messages.push(Message::parts(
+                Role::Assistant,
+                vec![ContentPart::Text { text }],
+            ));
         }
         messages
     }
@@ -258,7 +265,13 @@ impl PromptBuilder {
     }
 
     fn render(&self, messages: &[Message], add_generation_prompt: bool) -> Result<String> {
-        self.template.render(messages, RenderOptions { add_generation_prompt, enable_thinking: self.enable_thinking })
+        self.template.render(
+            messages,
+            RenderOptions {
+                add_generation_prompt,
+                enable_thinking: self.enable_thinking,
+            },
+        )
     }
 
     /// Tokenizes rendered text and expands each `<|image_pad|>` to the per-view token count. The
@@ -296,11 +309,20 @@ impl PromptBuilder {
         let mut attention_mask = vec![1u8; input_ids.len()];
         let mut labels = vec![-100i64; input_ids.len()];
         self.mask_missing_views(&input_ids, &mut attention_mask, &mut labels, &prompt.views);
-        Ok(EncodedPrompt { text, input_ids, attention_mask })
+        Ok(EncodedPrompt {
+            text,
+            input_ids,
+            attention_mask,
+        })
     }
 
     /// A training sample (`mode="train"`), truncated and padded to `max_length` (650 officially).
-    pub fn train(&self, prompt: &A15Prompt, targets: &TrainTargets, max_length: usize) -> Result<TrainingSample> {
+    pub fn train(
+        &self,
+        prompt: &A15Prompt,
+        targets: &TrainTargets,
+        max_length: usize,
+    ) -> Result<TrainingSample> {
         let is_blank = |s: &str| python_strip(s).is_empty();
         let mut action_text = String::new();
         for id in &targets.fast_ids {
@@ -310,7 +332,11 @@ impl PromptBuilder {
         let has_fast = !action_text.is_empty();
         let subtask = targets.subtask.as_deref().filter(|s| !is_blank(s));
         let (label_mode, output, assistant) = match (subtask, has_fast) {
-            (Some(sub), true) => (LabelMode::Both, Some("<SubTask, Action>"), Some(format!("{sub}; {action_text}"))),
+            (Some(sub), true) => (
+                LabelMode::Both,
+                Some("<SubTask, Action>"),
+                Some(format!("{sub}; {action_text}")),
+            ),
             (None, true) => (LabelMode::Fast, Some("<Action>"), Some(action_text)),
             (Some(sub), false) => (LabelMode::Text, Some("<SubTask>"), Some(sub.to_owned())),
             (None, false) => (LabelMode::None, None, None),
@@ -324,7 +350,10 @@ impl PromptBuilder {
         let mut labels: Vec<i64> = match label_mode {
             LabelMode::None => vec![-100; input_ids.len()],
             LabelMode::Fast => {
-                let cut = input_ids.iter().position(|id| self.action_vocab.contains(*id)).unwrap_or(input_ids.len());
+                let cut = input_ids
+                    .iter()
+                    .position(|id| self.action_vocab.contains(*id))
+                    .unwrap_or(input_ids.len());
                 masked_labels(&input_ids, &attention_mask, cut)
             }
             LabelMode::Text | LabelMode::Both => {
@@ -336,13 +365,26 @@ impl PromptBuilder {
         self.mask_missing_views(&input_ids, &mut attention_mask, &mut labels, &prompt.views);
         let mut fast_token_mask = vec![false; input_ids.len()];
         if matches!(label_mode, LabelMode::Fast | LabelMode::Both) {
-            if let Some(first) = input_ids.iter().position(|id| self.action_vocab.contains(*id)) {
-                for (mask, attended) in fast_token_mask[first..].iter_mut().zip(&attention_mask[first..]) {
+            if let Some(first) = input_ids
+                .iter()
+                .position(|id| self.action_vocab.contains(*id))
+            {
+                for (mask, attended) in fast_token_mask[first..]
+                    .iter_mut()
+                    .zip(&attention_mask[first..])
+                {
                     *mask = *attended != 0;
                 }
             }
         }
-        Ok(TrainingSample { text, input_ids, attention_mask, labels, fast_token_mask, label_mode })
+        Ok(TrainingSample {
+            text,
+            input_ids,
+            attention_mask,
+            labels,
+            fast_token_mask,
+            label_mode,
+        })
     }
 
     /// `padding="max_length", truncation=True`: right truncation, padding on the configured side.
@@ -353,7 +395,9 @@ impl PromptBuilder {
             return Ok((ids, vec![1; real]));
         }
         let pad = self.tokenizer.pad_token_id()?.ok_or_else(|| {
-            TokenizeError::Invalid("padding to max_length needs a pad_token in tokenizer_config.json".into())
+            TokenizeError::Invalid(
+                "padding to max_length needs a pad_token in tokenizer_config.json".into(),
+            )
         })?;
         let fill = max_length - real;
         if self.tokenizer.config().pad_left {
@@ -372,14 +416,34 @@ impl PromptBuilder {
 
     /// The official loop over slots: for slot i without an image, the i-th vision block (by
     /// position) gets attention 0 and label -100.
-    fn mask_missing_views(&self, ids: &[u32], attention: &mut [u8], labels: &mut [i64], views: &[bool]) {
-        let starts: Vec<usize> = ids.iter().enumerate().filter(|(_, t)| **t == self.vision_start_id).map(|(i, _)| i).collect();
-        let ends: Vec<usize> = ids.iter().enumerate().filter(|(_, t)| **t == self.vision_end_id).map(|(i, _)| i).collect();
+    fn mask_missing_views(
+        &self,
+        ids: &[u32],
+        attention: &mut [u8],
+        labels: &mut [i64],
+        views: &[bool],
+    ) {
+        let starts: Vec<usize> = ids
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| **t == self.vision_start_id)
+            .map(|(i, _)| i)
+            .collect();
+        let ends: Vec<usize> = ids
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| **t == self.vision_end_id)
+            .map(|(i, _)| i)
+            .collect();
         let blocks = views.len().min(starts.len()).min(ends.len());
         for (i, valid) in views.iter().enumerate().take(blocks) {
             if !valid && starts[i] <= ends[i] {
-                attention[starts[i]..=ends[i]].iter_mut().for_each(|m| *m = 0);
-                labels[starts[i]..=ends[i]].iter_mut().for_each(|l| *l = -100);
+                attention[starts[i]..=ends[i]]
+                    .iter_mut()
+                    .for_each(|m| *m = 0);
+                labels[starts[i]..=ends[i]]
+                    .iter_mut()
+                    .for_each(|l| *l = -100);
             }
         }
     }
@@ -389,6 +453,12 @@ fn masked_labels(ids: &[u32], attention: &[u8], cut: usize) -> Vec<i64> {
     ids.iter()
         .zip(attention)
         .enumerate()
-        .map(|(i, (id, mask))| if i < cut || *mask == 0 { -100 } else { i64::from(*id) })
+        .map(|(i, (id, mask))| {
+            if i < cut || *mask == 0 {
+                -100
+            } else {
+                i64::from(*id)
+            }
+        })
         .collect()
 }

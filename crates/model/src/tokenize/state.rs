@@ -40,10 +40,16 @@ pub fn digitize(u: f32) -> i32 {
 /// The bins of a normalized state (zero-padded to `max_state_dim`, never truncated).
 pub fn state_bins(state: &[f32], max_state_dim: usize) -> Result<Vec<i32>> {
     if let Some((index, value)) = state.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-        return Err(TokenizeError::NonFinite { what: "state", index, value: f64::from(*value) });
+        return Err(TokenizeError::NonFinite {
+            what: "state",
+            index,
+            value: f64::from(*value),
+        });
     }
     let len = state.len().max(max_state_dim);
-    Ok((0..len).map(|i| digitize(state.get(i).copied().unwrap_or(0.0) / 3.0)).collect())
+    Ok((0..len)
+        .map(|i| digitize(state.get(i).copied().unwrap_or(0.0) / 3.0))
+        .collect())
 }
 
 /// The bins as decimal text joined by single spaces (`" ".join(map(str, bins))`).
@@ -60,7 +66,10 @@ pub fn format_state(bins: &[i32]) -> String {
 
 /// `"State: " + format_state(state_bins(state))`, the piece of the user text.
 pub fn state_text(state: &[f32], max_state_dim: usize) -> Result<String> {
-    Ok(format!("State: {}", format_state(&state_bins(state, max_state_dim)?)))
+    Ok(format!(
+        "State: {}",
+        format_state(&state_bins(state, max_state_dim)?)
+    ))
 }
 
 #[cfg(test)]
@@ -115,7 +124,17 @@ mod tests {
     fn non_finite_state_is_refused() {
         for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
             let err = state_bins(&[0.1, bad], MAX_STATE_DIM).unwrap_err();
-            assert!(matches!(err, TokenizeError::NonFinite { what: "state", index: 1, .. }), "{err}");
+            assert!(
+                matches!(
+                    err,
+                    TokenizeError::NonFinite {
+                        what: "state",
+                        index: 1,
+                        ..
+                    }
+                ),
+                "{err}"
+            );
         }
     }
 }

@@ -67,12 +67,18 @@ pub struct Message {
 impl Message {
     /// A message with plain string content.
     pub fn text(role: Role, text: impl Into<String>) -> Self {
-        Self { role, content: Content::Text(text.into()) }
+        Self {
+            role,
+            content: Content::Text(text.into()),
+        }
     }
 
     /// A message with a list of parts.
     pub fn parts(role: Role, parts: Vec<ContentPart>) -> Self {
-        Self { role, content: Content::Parts(parts) }
+        Self {
+            role,
+            content: Content::Parts(parts),
+        }
     }
 }
 
@@ -94,7 +100,9 @@ pub struct ChatTemplate {
 
 impl std::fmt::Debug for ChatTemplate {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ChatTemplate").field("bytes", &self.source.len()).finish_non_exhaustive()
+        f.debug_struct("ChatTemplate")
+            .field("bytes", &self.source.len())
+            .finish_non_exhaustive()
     }
 }
 
@@ -113,13 +121,21 @@ impl ChatTemplate {
             .map_err(|e| TokenizeError::Template(e.to_string()))?;
         env.set_syntax(syntax);
         env.set_unknown_method_callback(python_methods);
-        env.add_function("raise_exception", |message: String| -> std::result::Result<JValue, JError> {
-            Err(JError::new(ErrorKind::InvalidOperation, message))
-        });
+        env.add_function(
+            "raise_exception",
+            |message: String| -> std::result::Result<JValue, JError> {
+                Err(JError::new(ErrorKind::InvalidOperation, message))
+            },
+        );
         env.add_filter("tojson", tojson);
         env.add_filter("trim", python_trim_filter);
-        env.add_template_owned(TEMPLATE_NAME, source.clone()).map_err(|e| TokenizeError::Template(describe(&e)))?;
-        Ok(Self { env, source, special_tokens: BTreeMap::new() })
+        env.add_template_owned(TEMPLATE_NAME, source.clone())
+            .map_err(|e| TokenizeError::Template(describe(&e)))?;
+        Ok(Self {
+            env,
+            source,
+            special_tokens: BTreeMap::new(),
+        })
     }
 
     /// Reads a template file (`chat_template.jinja` or any Jinja file).
@@ -135,21 +151,31 @@ impl ChatTemplate {
     pub fn from_dir(dir: impl AsRef<Path>) -> Result<Self> {
         let dir = dir.as_ref();
         let config_path = dir.join("tokenizer_config.json");
-        let config = if config_path.is_file() { Some(TokenizerConfig::from_file(&config_path)?) } else { None };
+        let config = if config_path.is_file() {
+            Some(TokenizerConfig::from_file(&config_path)?)
+        } else {
+            None
+        };
         let jinja = dir.join("chat_template.jinja");
         let json = dir.join("chat_template.json");
         let mut template = if jinja.is_file() {
             Self::from_file(&jinja)?
         } else if json.is_file() {
             let value = read_json(&json)?;
-            let source = value.get("chat_template").and_then(|v| v.as_str()).ok_or_else(|| {
-                TokenizeError::MissingField { path: json.clone(), field: "chat_template" }
-            })?;
+            let source = value
+                .get("chat_template")
+                .and_then(|v| v.as_str())
+                .ok_or_else(|| TokenizeError::MissingField {
+                    path: json.clone(),
+                    field: "chat_template",
+                })?;
             Self::from_source(source)?
         } else if let Some(source) = config.as_ref().and_then(|c| c.chat_template.clone()) {
             Self::from_source(source)?
         } else {
-            return Err(TokenizeError::NoChatTemplate { dir: dir.to_path_buf() });
+            return Err(TokenizeError::NoChatTemplate {
+                dir: dir.to_path_buf(),
+            });
         };
         if let Some(config) = &config {
             template.set_special_tokens(config);
@@ -166,8 +192,10 @@ impl ChatTemplate {
             ("pad_token", &config.pad_token),
             ("unk_token", &config.unk_token),
         ];
-        self.special_tokens =
-            pairs.into_iter().filter_map(|(name, token)| token.clone().map(|t| (name, t))).collect();
+        self.special_tokens = pairs
+            .into_iter()
+            .filter_map(|(name, token)| token.clone().map(|t| (name, t)))
+            .collect();
     }
 
     /// The template source.
@@ -177,7 +205,10 @@ impl ChatTemplate {
 
     /// Renders `messages` (`apply_chat_template(messages, tokenize=False, ...)`).
     pub fn render(&self, messages: &[Message], options: RenderOptions) -> Result<String> {
-        let template = self.env.get_template(TEMPLATE_NAME).map_err(|e| TokenizeError::Template(describe(&e)))?;
+        let template = self
+            .env
+            .get_template(TEMPLATE_NAME)
+            .map_err(|e| TokenizeError::Template(describe(&e)))?;
         let mut ctx: BTreeMap<&str, JValue> = BTreeMap::new();
         for (name, token) in &self.special_tokens {
             ctx.insert(name, JValue::from(token.as_str()));
@@ -185,11 +216,16 @@ impl ChatTemplate {
         ctx.insert("messages", JValue::from(Serde(messages)));
         ctx.insert("tools", JValue::from(()));
         ctx.insert("documents", JValue::from(()));
-        ctx.insert("add_generation_prompt", JValue::from(options.add_generation_prompt));
+        ctx.insert(
+            "add_generation_prompt",
+            JValue::from(options.add_generation_prompt),
+        );
         if let Some(thinking) = options.enable_thinking {
             ctx.insert("enable_thinking", JValue::from(thinking));
         }
-        template.render(JValue::from(Serde(&ctx))).map_err(|e| TokenizeError::Template(describe(&e)))
+        template
+            .render(JValue::from(Serde(&ctx)))
+            .map_err(|e| TokenizeError::Template(describe(&e)))
     }
 }
 
@@ -225,7 +261,11 @@ fn python_strip_with<'a>(text: &'a str, chars: Option<&str>, left: bool, right: 
         Some(set) => set.contains(c),
         None => is_python_space(c),
     };
-    let text = if left { text.trim_start_matches(matches) } else { text };
+    let text = if left {
+        text.trim_start_matches(matches)
+    } else {
+        text
+    };
     if right {
         text.trim_end_matches(matches)
     } else {
@@ -236,12 +276,21 @@ fn python_strip_with<'a>(text: &'a str, chars: Option<&str>, left: bool, right: 
 fn python_trim_filter(value: JValue, chars: Option<String>) -> std::result::Result<JValue, JError> {
     let text = value.to_string();
     let out = python_strip_with(&text, chars.as_deref(), true, true).to_owned();
-    Ok(if value.is_safe() { JValue::from_safe_string(out) } else { JValue::from(out) })
+    Ok(if value.is_safe() {
+        JValue::from_safe_string(out)
+    } else {
+        JValue::from(out)
+    })
 }
 
 /// String methods whose no-argument form depends on the whitespace set are done here; the rest is
 /// minijinja-contrib's pycompat.
-fn python_methods(state: &mut State, value: &JValue, method: &str, args: &[JValue]) -> std::result::Result<JValue, JError> {
+fn python_methods(
+    state: &mut State,
+    value: &JValue,
+    method: &str,
+    args: &[JValue],
+) -> std::result::Result<JValue, JError> {
     if let Some(text) = value.as_str() {
         // `None` for no argument or an explicit `None`; otherwise the characters to strip.
         let chars: Option<Option<&str>> = match args {
@@ -260,7 +309,11 @@ fn python_methods(state: &mut State, value: &JValue, method: &str, args: &[JValu
             return Ok(JValue::from(python_strip_with(text, chars, left, right)));
         }
         if method == "split" && chars == Some(None) {
-            let parts: Vec<JValue> = text.split(is_python_space).filter(|s| !s.is_empty()).map(JValue::from).collect();
+            let parts: Vec<JValue> = text
+                .split(is_python_space)
+                .filter(|s| !s.is_empty())
+                .map(JValue::from)
+                .collect();
             return Ok(JValue::from(parts));
         }
     }
@@ -279,7 +332,13 @@ fn tojson(value: JValue, kwargs: minijinja::value::Kwargs) -> std::result::Resul
     Ok(JValue::from_safe_string(out))
 }
 
-fn write_python_json(value: &JValue, indent: Option<usize>, sort: bool, depth: usize, out: &mut String) -> std::result::Result<(), JError> {
+fn write_python_json(
+    value: &JValue,
+    indent: Option<usize>,
+    sort: bool,
+    depth: usize,
+    out: &mut String,
+) -> std::result::Result<(), JError> {
     use minijinja::value::ValueKind;
     let newline = |out: &mut String, depth: usize| {
         if let Some(width) = indent {
@@ -298,7 +357,9 @@ fn write_python_json(value: &JValue, indent: Option<usize>, sort: bool, depth: u
             // Display already gives "1.0"; keep integers as they are.
             out.push_str(&text);
         }
-        ValueKind::String | ValueKind::Bytes => out.push_str(&quote(value.as_str().unwrap_or_default())),
+        ValueKind::String | ValueKind::Bytes => {
+            out.push_str(&quote(value.as_str().unwrap_or_default()))
+        }
         ValueKind::Seq | ValueKind::Iterable => {
             let items: Vec<JValue> = value.try_iter()?.collect();
             out.push('[');
@@ -352,13 +413,19 @@ mod tests {
     #[test]
     fn tojson_matches_python_separators() {
         let tpl = ChatTemplate::from_source("{{ messages[0] | tojson }}").unwrap();
-        let out = tpl.render(&[Message::text(Role::User, "é <b>")], RenderOptions::default()).unwrap();
+        let out = tpl
+            .render(
+                &[Message::text(Role::User, "é <b>")],
+                RenderOptions::default(),
+            )
+            .unwrap();
         assert_eq!(out, r#"{"role": "user", "content": "é <b>"}"#);
     }
 
     #[test]
     fn raise_exception_message_is_kept() {
-        let tpl = ChatTemplate::from_source("{{ raise_exception('No messages provided.') }}").unwrap();
+        let tpl =
+            ChatTemplate::from_source("{{ raise_exception('No messages provided.') }}").unwrap();
         let err = tpl.render(&[], RenderOptions::default()).unwrap_err();
         assert!(err.to_string().contains("No messages provided."), "{err}");
     }

@@ -50,7 +50,9 @@ impl ActionVocab {
 
     /// FAST id of a text vocabulary id, `None` when the id is not an action token.
     pub fn fast_id(&self, text_id: u32) -> Option<u32> {
-        text_id.checked_sub(self.base_len).filter(|k| *k < self.count)
+        text_id
+            .checked_sub(self.base_len)
+            .filter(|k| *k < self.count)
     }
 
     /// True for ids in `base_len ..= base_len + count - 1`.
@@ -153,7 +155,11 @@ impl TextTokenizer {
         }
         let inner = Tokenizer::from_file(path)
             .map_err(|e| TokenizeError::tokenizer(path.display().to_string(), e))?;
-        let mut tokenizer = Self { inner, config: TokenizerConfig::default(), action_vocab: None };
+        let mut tokenizer = Self {
+            inner,
+            config: TokenizerConfig::default(),
+            action_vocab: None,
+        };
         tokenizer.action_vocab = tokenizer.find_action_tokens()?;
         Ok(tokenizer)
     }
@@ -192,24 +198,42 @@ impl TextTokenizer {
     /// Token ids of `text` as transformers' `tokenizer(text)["input_ids"]` gives them
     /// (post-processor applied; Qwen's adds nothing).
     pub fn encode(&self, text: &str) -> Result<Vec<u32>> {
-        let encoding = self.inner.encode_fast(text, true).map_err(|e| TokenizeError::tokenizer("encode", e))?;
+        let encoding = self
+            .inner
+            .encode_fast(text, true)
+            .map_err(|e| TokenizeError::tokenizer("encode", e))?;
         Ok(encoding.get_ids().to_vec())
     }
 
     /// Text of `ids` (`tokenizer.decode(ids, skip_special_tokens=...)`).
     pub fn decode(&self, ids: &[u32], skip_special_tokens: bool) -> Result<String> {
-        let text = self.inner.decode(ids, skip_special_tokens).map_err(|e| TokenizeError::tokenizer("decode", e))?;
-        Ok(if self.config.clean_up_tokenization_spaces { clean_up_tokenization(&text) } else { text })
+        let text = self
+            .inner
+            .decode(ids, skip_special_tokens)
+            .map_err(|e| TokenizeError::tokenizer("decode", e))?;
+        Ok(if self.config.clean_up_tokenization_spaces {
+            clean_up_tokenization(&text)
+        } else {
+            text
+        })
     }
 
     /// Id of a token given by its text (for example `<|image_pad|>`).
     pub fn token_id(&self, token: &str) -> Result<u32> {
-        self.inner.token_to_id(token).ok_or_else(|| TokenizeError::UnknownToken { token: token.to_owned() })
+        self.inner
+            .token_to_id(token)
+            .ok_or_else(|| TokenizeError::UnknownToken {
+                token: token.to_owned(),
+            })
     }
 
     /// Id of the padding token of `tokenizer_config.json`, if it names one.
     pub fn pad_token_id(&self) -> Result<Option<u32>> {
-        self.config.pad_token.as_deref().map(|t| self.token_id(t)).transpose()
+        self.config
+            .pad_token
+            .as_deref()
+            .map(|t| self.token_id(t))
+            .transpose()
     }
 
     /// The action tokens, once present (loaded from a saved tokenizer or added by
@@ -225,11 +249,17 @@ impl TextTokenizer {
         if let Some(vocab) = self.action_vocab {
             return Ok(vocab);
         }
-        let base_len = u32::try_from(self.len())
-            .map_err(|_| TokenizeError::ActionTokens(format!("vocabulary of {} tokens is too large", self.len())))?;
-        let tokens: Vec<AddedToken> = (0..NUM_ACTION_TOKENS).map(|k| AddedToken::from(action_token(k), true)).collect();
+        let base_len = u32::try_from(self.len()).map_err(|_| {
+            TokenizeError::ActionTokens(format!("vocabulary of {} tokens is too large", self.len()))
+        })?;
+        let tokens: Vec<AddedToken> = (0..NUM_ACTION_TOKENS)
+            .map(|k| AddedToken::from(action_token(k), true))
+            .collect();
         self.inner.add_special_tokens(&tokens);
-        let vocab = ActionVocab { base_len, count: NUM_ACTION_TOKENS };
+        let vocab = ActionVocab {
+            base_len,
+            count: NUM_ACTION_TOKENS,
+        };
         self.check_action_ids(vocab)?;
         self.action_vocab = Some(vocab);
         Ok(vocab)
@@ -238,11 +268,16 @@ impl TextTokenizer {
     fn find_action_tokens(&self) -> Result<Option<ActionVocab>> {
         let Some(first) = self.inner.token_to_id(&action_token(0)) else {
             if (1..NUM_ACTION_TOKENS).any(|k| self.inner.token_to_id(&action_token(k)).is_some()) {
-                return Err(TokenizeError::ActionTokens("a partial set is present (no <robot_action_0>)".into()));
+                return Err(TokenizeError::ActionTokens(
+                    "a partial set is present (no <robot_action_0>)".into(),
+                ));
             }
             return Ok(None);
         };
-        let vocab = ActionVocab { base_len: first, count: NUM_ACTION_TOKENS };
+        let vocab = ActionVocab {
+            base_len: first,
+            count: NUM_ACTION_TOKENS,
+        };
         self.check_action_ids(vocab)?;
         Ok(Some(vocab))
     }
@@ -253,9 +288,15 @@ impl TextTokenizer {
             match self.inner.token_to_id(&action_token(k)) {
                 Some(id) if id == want => {}
                 Some(id) => {
-                    return Err(TokenizeError::ActionTokens(format!("<robot_action_{k}> has id {id}, expected {want}")))
+                    return Err(TokenizeError::ActionTokens(format!(
+                        "<robot_action_{k}> has id {id}, expected {want}"
+                    )))
                 }
-                None => return Err(TokenizeError::ActionTokens(format!("<robot_action_{k}> is missing (partial set)"))),
+                None => {
+                    return Err(TokenizeError::ActionTokens(format!(
+                        "<robot_action_{k}> is missing (partial set)"
+                    )))
+                }
             }
         }
         Ok(())
@@ -276,10 +317,15 @@ pub fn clean_up_tokenization(text: &str) -> String {
         (" 've", "'ve"),
         (" 're", "'re"),
     ];
-    PAIRS.iter().fold(text.to_owned(), |acc, (from, to)| acc.replace(from, to))
+    PAIRS
+        .iter()
+        .fold(text.to_owned(), |acc, (from, to)| acc.replace(from, to))
 }
 
 pub(crate) fn read_json(path: &Path) -> Result<Value> {
     let text = std::fs::read_to_string(path).map_err(|e| TokenizeError::io(path, e))?;
-    serde_json::from_str(&text).map_err(|e| TokenizeError::Json { path: PathBuf::from(path), message: e.to_string() })
+    serde_json::from_str(&text).map_err(|e| TokenizeError::Json {
+        path: PathBuf::from(path),
+        message: e.to_string(),
+    })
 }

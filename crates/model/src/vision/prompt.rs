@@ -36,10 +36,21 @@ impl ImageTokenIds {
 /// one image, in order. A run of one token (what the chat template emits) becomes
 /// `tokens_per_image[k]` copies; a longer run is kept as it is (an already laid-out prompt, checked
 /// later by [`ImageLayout::scan`]). The number of runs must equal the number of images.
-pub fn expand_image_pads(ids: &[u32], image_pad: u32, tokens_per_image: &[usize]) -> VisionResult<Vec<u32>> {
-    let runs = ids.iter().enumerate().filter(|&(i, &t)| t == image_pad && (i == 0 || ids[i - 1] != image_pad)).count();
+pub fn expand_image_pads(
+    ids: &[u32],
+    image_pad: u32,
+    tokens_per_image: &[usize],
+) -> VisionResult<Vec<u32>> {
+    let runs = ids
+        .iter()
+        .enumerate()
+        .filter(|&(i, &t)| t == image_pad && (i == 0 || ids[i - 1] != image_pad))
+        .count();
     if runs != tokens_per_image.len() {
-        return Err(VisionError::ImageCount { images: tokens_per_image.len(), blocks: runs });
+        return Err(VisionError::ImageCount {
+            images: tokens_per_image.len(),
+            blocks: runs,
+        });
     }
     let mut out = Vec::with_capacity(ids.len() + tokens_per_image.iter().sum::<usize>());
     let (mut i, mut next) = (0, 0);
@@ -50,7 +61,11 @@ pub fn expand_image_pads(ids: &[u32], image_pad: u32, tokens_per_image: &[usize]
             continue;
         }
         let len = ids[i..].iter().take_while(|&&t| t == image_pad).count();
-        let n = if len == 1 { tokens_per_image[next] } else { len };
+        let n = if len == 1 {
+            tokens_per_image[next]
+        } else {
+            len
+        };
         out.extend(std::iter::repeat_n(image_pad, n));
         next += 1;
         i += len;

@@ -57,14 +57,25 @@ fn axis_taps(i: usize, size: usize, side: usize) -> ([usize; 2], [f32; 2]) {
 
 /// Learned position embeddings for every patch of `grids` (merge-block order), bilinearly
 /// interpolated from a `side`×`side` table of `width`-wide rows (row-major `table`).
-pub fn interpolate_pos_embed(table: &[f32], side: usize, width: usize, grids: &[Grid], merge: usize) -> Vec<f32> {
+pub fn interpolate_pos_embed(
+    table: &[f32],
+    side: usize,
+    width: usize,
+    grids: &[Grid],
+    merge: usize,
+) -> Vec<f32> {
     let total: usize = grids.iter().map(|g| g.iter().product::<usize>()).sum();
     let mut out = Vec::with_capacity(total * width);
     for &grid in grids {
         for (r, c) in patch_coordinates(grid, merge) {
             let (ht, hw) = axis_taps(r, grid[1], side);
             let (wt, ww) = axis_taps(c, grid[2], side);
-            let taps = [(ht[0], wt[0]), (ht[0], wt[1]), (ht[1], wt[0]), (ht[1], wt[1])];
+            let taps = [
+                (ht[0], wt[0]),
+                (ht[0], wt[1]),
+                (ht[1], wt[0]),
+                (ht[1], wt[1]),
+            ];
             let weights = [hw[0] * ww[0], hw[0] * ww[1], hw[1] * ww[0], hw[1] * ww[1]];
             let start = out.len();
             out.resize(start + width, 0.0);
@@ -84,7 +95,13 @@ pub fn interpolate_pos_embed(table: &[f32], side: usize, width: usize, grids: &[
 /// rotates with NeoX pairing.
 /// `rounding` mirrors the text stack's option: the official bf16 construction also rounds the
 /// tower's `inv_freq` buffer.
-pub fn axial_rotary(grids: &[Grid], merge: usize, head_dim: usize, theta: f64, rounding: RopeFrequencies) -> (Vec<f32>, Vec<f32>) {
+pub fn axial_rotary(
+    grids: &[Grid],
+    merge: usize,
+    head_dim: usize,
+    theta: f64,
+    rounding: RopeFrequencies,
+) -> (Vec<f32>, Vec<f32>) {
     let spatial = head_dim / 2;
     let inv_freq: Vec<f32> = (0..spatial)
         .step_by(2)
@@ -151,21 +168,38 @@ impl VisionBlock {
     }
 
     /// x [N, Vh] → x [N, Vh]; `segments` are the per-frame patch counts.
-    pub fn forward(&self, x: &Tensor, cos: &Tensor, sin: &Tensor, segments: &[usize]) -> Result<Tensor> {
+    pub fn forward(
+        &self,
+        x: &Tensor,
+        cos: &Tensor,
+        sin: &Tensor,
+        segments: &[usize],
+    ) -> Result<Tensor> {
         let n = x.dim(0)?;
         let (nh, hd) = (self.heads, self.head_dim);
         // 1. qkv: [N, 3·Vh] = [q | k | v], each (heads, head_dim).
-        let qkv = self.qkv.forward(&self.norm1.forward(x)?)?.reshape([n, 3, nh * hd])?;
+        let qkv = self
+            .qkv
+            .forward(&self.norm1.forward(x)?)?
+            .reshape([n, 3, nh * hd])?;
         let part = |i: usize| qkv.narrow(1, i, 1)?.reshape([n, nh, hd]);
         // 2. axial rotary over the full head dim on q and k.
         let q = part(0)?.rope(cos, sin, hd)?;
         let k = part(1)?.rope(cos, sin, hd)?;
         let v = part(2)?;
         // 3. bidirectional attention inside each frame of each image.
-        let attn = Tensor::attention(&q, &k, &v, AttentionMask::Segments(segments), (hd as f32).powf(-0.5))?;
+        let attn = Tensor::attention(
+            &q,
+            &k,
+            &v,
+            AttentionMask::Segments(segments),
+            (hd as f32).powf(-0.5),
+        )?;
         let x = x.add(&self.proj.forward(&attn.reshape([n, nh * hd])?)?)?;
         // 4. tanh-GELU MLP.
-        let mlp = self.fc2.forward(&self.fc1.forward(&self.norm2.forward(&x)?)?.gelu_tanh()?)?;
+        let mlp = self
+            .fc2
+            .forward(&self.fc1.forward(&self.norm2.forward(&x)?)?.gelu_tanh()?)?;
         x.add(&mlp)
     }
 }
@@ -192,11 +226,18 @@ impl PatchMerger {
     }
 
     fn forward(&self, x: &Tensor, taps: &mut Option<&mut Taps>) -> Result<Tensor> {
-        let [n, vh] = *x.dims() else { return Err(Error::Shape(format!("merger input must be [N, Vh], got {:?}", x.dims()))) };
+        let [n, vh] = *x.dims() else {
+            return Err(Error::Shape(format!(
+                "merger input must be [N, Vh], got {:?}",
+                x.dims()
+            )));
+        };
         let normed = self.norm.forward(x)?;
         tap(taps, "vision.merger.norm", &normed);
         // Consecutive rows are one merge block: [N, Vh] → [N/4, 4·Vh].
-        let h = self.fc1.forward(&normed.reshape([n / self.unit, vh * self.unit])?)?;
+        let h = self
+            .fc1
+            .forward(&normed.reshape([n / self.unit, vh * self.unit])?)?;
         tap(taps, "vision.merger.fc1", &h);
         self.fc2.forward(&h.gelu_erf()?)
     }
@@ -229,13 +270,23 @@ impl VisionTower {
         let (vh, t, p) = (cfg.hidden_size, cfg.temporal_patch_size, cfg.patch_size);
         let patch_dim = cfg.in_channels * t * p * p;
         let pe = w.pp("patch_embed").pp("proj");
-        let weight = pe.get("weight", &[vh, cfg.in_channels, t, p, p])?.reshape([vh, patch_dim])?;
+        let weight = pe
+            .get("weight", &[vh, cfg.in_channels, t, p, p])?
+            .reshape([vh, patch_dim])?;
         let bias = pe.get_f32("bias", &[vh])?;
         let side = (cfg.num_position_embeddings as f64).sqrt() as usize;
-        let pos_table = w.pp("pos_embed").get_f32("weight", &[cfg.num_position_embeddings, vh])?.to_vec_f32()?;
-        let blocks = (0..cfg.depth).map(|i| VisionBlock::load(&w.pp("blocks").pp(i), cfg)).collect::<Result<Vec<_>>>()?;
+        let pos_table = w
+            .pp("pos_embed")
+            .get_f32("weight", &[cfg.num_position_embeddings, vh])?
+            .to_vec_f32()?;
+        let blocks = (0..cfg.depth)
+            .map(|i| VisionBlock::load(&w.pp("blocks").pp(i), cfg))
+            .collect::<Result<Vec<_>>>()?;
         Ok(VisionTower {
-            patch_embed: Linear { weight, bias: Some(bias) },
+            patch_embed: Linear {
+                weight,
+                bias: Some(bias),
+            },
             pos_table,
             side,
             blocks,
@@ -273,7 +324,12 @@ impl VisionTower {
     /// in order) and returns the merger outputs [Σ tokens, out_hidden], images in order.
     /// Taps: `vision.patch_embed`, `vision.pos_embed`, `vision.embed`, `vision.block.N`,
     /// `vision.merger.norm`, `vision.merger.fc1`, `vision.merger`.
-    pub fn forward(&self, pixel_values: &Tensor, grids: &[Grid], mut taps: Option<&mut Taps>) -> Result<Tensor> {
+    pub fn forward(
+        &self,
+        pixel_values: &Tensor,
+        grids: &[Grid],
+        mut taps: Option<&mut Taps>,
+    ) -> Result<Tensor> {
         let cfg = &self.config;
         let (m, vh) = (cfg.spatial_merge_size, cfg.hidden_size);
         let rows = self.check_input(pixel_values, grids)?;
@@ -281,7 +337,11 @@ impl VisionTower {
         let x = self.patch_embed.forward(pixel_values)?;
         tap(&mut taps, "vision.patch_embed", &x);
         // 2. + bilinear (align_corners=True) position table, merge-block order.
-        let pos = Tensor::from_f32(interpolate_pos_embed(&self.pos_table, self.side, vh, grids, m), [rows, vh], &self.device)?;
+        let pos = Tensor::from_f32(
+            interpolate_pos_embed(&self.pos_table, self.side, vh, grids, m),
+            [rows, vh],
+            &self.device,
+        )?;
         tap(&mut taps, "vision.pos_embed", &pos);
         let mut x = x.add(&pos)?;
         tap(&mut taps, "vision.embed", &x);
@@ -290,7 +350,10 @@ impl VisionTower {
         let (cos, sin) = axial_rotary(grids, m, head_dim, cfg.rope_theta(), self.rope_frequencies);
         let cos = Tensor::from_f32(cos, [rows, head_dim], &self.device)?;
         let sin = Tensor::from_f32(sin, [rows, head_dim], &self.device)?;
-        let segments: Vec<usize> = grids.iter().flat_map(|g| std::iter::repeat_n(g[1] * g[2], g[0])).collect();
+        let segments: Vec<usize> = grids
+            .iter()
+            .flat_map(|g| std::iter::repeat_n(g[1] * g[2], g[0]))
+            .collect();
         for (i, block) in self.blocks.iter().enumerate() {
             x = block.forward(&x, &cos, &sin, &segments)?;
             tap(&mut taps, &format!("vision.block.{i}"), &x);
@@ -327,14 +390,28 @@ impl VisionTower {
 
 /// Refuses configs the tower cannot run, naming the field.
 pub fn check_config(cfg: &Qwen35VisionConfig) -> Result<()> {
-    let bad = |msg: String| Err(Error::Config { path: "vision_config".into(), msg });
+    let bad = |msg: String| {
+        Err(Error::Config {
+            path: "vision_config".into(),
+            msg,
+        })
+    };
     if cfg.hidden_act != "gelu_pytorch_tanh" {
-        return bad(format!("hidden_act is \"{}\", expected \"gelu_pytorch_tanh\"", cfg.hidden_act));
+        return bad(format!(
+            "hidden_act is \"{}\", expected \"gelu_pytorch_tanh\"",
+            cfg.hidden_act
+        ));
     }
     if cfg.in_channels != 3 {
-        return bad(format!("in_channels is {}, expected 3 (RGB)", cfg.in_channels));
+        return bad(format!(
+            "in_channels is {}, expected 3 (RGB)",
+            cfg.in_channels
+        ));
     }
-    if cfg.num_heads == 0 || !cfg.hidden_size.is_multiple_of(cfg.num_heads) || !(cfg.hidden_size / cfg.num_heads).is_multiple_of(4) {
+    if cfg.num_heads == 0
+        || !cfg.hidden_size.is_multiple_of(cfg.num_heads)
+        || !(cfg.hidden_size / cfg.num_heads).is_multiple_of(4)
+    {
         return bad(format!(
             "hidden_size {} / num_heads {} must give a head dim that is a multiple of 4 (axial rotary)",
             cfg.hidden_size, cfg.num_heads
@@ -342,9 +419,17 @@ pub fn check_config(cfg: &Qwen35VisionConfig) -> Result<()> {
     }
     let side = (cfg.num_position_embeddings as f64).sqrt() as usize;
     if side < 2 || side * side != cfg.num_position_embeddings {
-        return bad(format!("num_position_embeddings {} is not a square of side ≥ 2", cfg.num_position_embeddings));
+        return bad(format!(
+            "num_position_embeddings {} is not a square of side ≥ 2",
+            cfg.num_position_embeddings
+        ));
     }
-    for (field, v) in [("patch_size", cfg.patch_size), ("temporal_patch_size", cfg.temporal_patch_size), ("spatial_merge_size", cfg.spatial_merge_size), ("depth", cfg.depth)] {
+    for (field, v) in [
+        ("patch_size", cfg.patch_size),
+        ("temporal_patch_size", cfg.temporal_patch_size),
+        ("spatial_merge_size", cfg.spatial_merge_size),
+        ("depth", cfg.depth),
+    ] {
         if v == 0 {
             return bad(format!("{field} must be at least 1"));
         }
@@ -359,7 +444,19 @@ mod tests {
     #[test]
     fn coordinates_are_in_merge_block_order() {
         let c = patch_coordinates([1, 2, 4], 2);
-        assert_eq!(c, vec![(0, 0), (0, 1), (1, 0), (1, 1), (0, 2), (0, 3), (1, 2), (1, 3)]);
+        assert_eq!(
+            c,
+            vec![
+                (0, 0),
+                (0, 1),
+                (1, 0),
+                (1, 1),
+                (0, 2),
+                (0, 3),
+                (1, 2),
+                (1, 3)
+            ]
+        );
         assert_eq!(patch_coordinates([2, 2, 2], 2).len(), 8);
     }
 

@@ -12,7 +12,9 @@ use super::prompt::{ImageLayout, ImageTokenIds};
 use super::rope_index::{rope_index, RopeIndex};
 use super::tower::VisionTower;
 use crate::config::Qwen35Config;
-use crate::qwen35::{ForwardContext, HybridCache, LoadOptions, Positions, Qwen35ForCausalLM, Qwen35TextModel, Taps};
+use crate::qwen35::{
+    ForwardContext, HybridCache, LoadOptions, Positions, Qwen35ForCausalLM, Qwen35TextModel, Taps,
+};
 use crate::weights::{LoadReport, SafetensorsStore, WeightLoader};
 use crate::{Device, Error, Result, Tensor};
 use std::path::Path;
@@ -44,7 +46,11 @@ pub struct MultimodalPrefill {
 impl Qwen35Vlm {
     /// Loads a `Qwen3_5ForConditionalGeneration` checkpoint directory. Fails with the whole load
     /// report if anything does not match (only `mtp.*` may be left unread).
-    pub fn from_dir(dir: impl AsRef<Path>, device: &Device, options: LoadOptions) -> Result<(Self, LoadReport)> {
+    pub fn from_dir(
+        dir: impl AsRef<Path>,
+        device: &Device,
+        options: LoadOptions,
+    ) -> Result<(Self, LoadReport)> {
         let dir = dir.as_ref();
         let origin = dir.join("config.json").display().to_string();
         let cfg = Qwen35Config::from_path(dir)?;
@@ -53,7 +59,13 @@ impl Qwen35Vlm {
     }
 
     /// Loads from an opened store; `origin` names the config in errors.
-    pub fn from_store(store: Arc<SafetensorsStore>, cfg: &Qwen35Config, origin: &str, device: &Device, options: LoadOptions) -> Result<(Self, LoadReport)> {
+    pub fn from_store(
+        store: Arc<SafetensorsStore>,
+        cfg: &Qwen35Config,
+        origin: &str,
+        device: &Device,
+        options: LoadOptions,
+    ) -> Result<(Self, LoadReport)> {
         let vision_cfg = cfg.vision_config.as_ref().ok_or_else(|| Error::Config {
             path: origin.into(),
             msg: "no vision_config: this is a text-only checkpoint, images cannot be used".into(),
@@ -62,19 +74,33 @@ impl Qwen35Vlm {
         if vision_cfg.out_hidden_size != text_cfg.hidden_size {
             return Err(Error::Config {
                 path: origin.into(),
-                msg: format!("vision_config.out_hidden_size {} must equal text hidden_size {}", vision_cfg.out_hidden_size, text_cfg.hidden_size),
+                msg: format!(
+                    "vision_config.out_hidden_size {} must equal text hidden_size {}",
+                    vision_cfg.out_hidden_size, text_cfg.hidden_size
+                ),
             });
         }
         let loader = WeightLoader::new(store, *device, options.dtype);
         let root = loader.root();
-        let model = Qwen35TextModel::load(&root.pp("model.language_model"), &text_cfg, &["embed_tokens.weight"], options.text)?;
+        let model = Qwen35TextModel::load(
+            &root.pp("model.language_model"),
+            &text_cfg,
+            &["embed_tokens.weight"],
+            options.text,
+        )?;
         let visual = VisionTower::load(&root.pp("model.visual"), vision_cfg)?;
         let mut allow = IGNORED_FOR_VLM.to_vec();
         let lm_head = if text_cfg.tie_word_embeddings {
             allow.push("lm_head.weight");
-            model.embed_tokens.clone().ok_or_else(|| Error::Msg("tied head without embeddings".into()))?
+            model
+                .embed_tokens
+                .clone()
+                .ok_or_else(|| Error::Msg("tied head without embeddings".into()))?
         } else {
-            root.get("lm_head.weight", &[text_cfg.vocab_size, text_cfg.hidden_size])?
+            root.get(
+                "lm_head.weight",
+                &[text_cfg.vocab_size, text_cfg.hidden_size],
+            )?
         };
         let report = loader.finish_strict(&allow)?;
         let tokens = ImageTokenIds {
@@ -83,28 +109,49 @@ impl Qwen35Vlm {
             vision_start: cfg.vision_start_token_id,
             vision_end: cfg.vision_end_token_id,
         };
-        Ok((Qwen35Vlm { lm: Qwen35ForCausalLM { model, lm_head }, visual, tokens }, report))
+        Ok((
+            Qwen35Vlm {
+                lm: Qwen35ForCausalLM { model, lm_head },
+                visual,
+                tokens,
+            },
+            report,
+        ))
     }
 
     /// Merged tokens per image, in order (what the prompt must hold between start and end).
     pub fn tokens_per_image(&self, images: &[ImagePatches]) -> Vec<usize> {
-        images.iter().map(|i| self.visual.tokens(i.grid_thw)).collect()
+        images
+            .iter()
+            .map(|i| self.visual.tokens(i.grid_thw))
+            .collect()
     }
 
     /// Runs a prompt whose image blocks are laid out for `images` (see
     /// [`super::prompt::expand_image_pads`]). With a cache, it must be empty; it is filled and
     /// gets the rope delta, so decode steps continue at `seq_len + rope_delta`.
     /// Taps: the vision ones, then `embed`, `layer.N.mixer`, `layer.N`, `norm`, `logits`.
-    pub fn prefill(&self, ids: &[u32], images: &[ImagePatches], mut cache: Option<&mut HybridCache>, mut taps: Option<&mut Taps>) -> Result<MultimodalPrefill> {
+    pub fn prefill(
+        &self,
+        ids: &[u32],
+        images: &[ImagePatches],
+        mut cache: Option<&mut HybridCache>,
+        mut taps: Option<&mut Taps>,
+    ) -> Result<MultimodalPrefill> {
         let vision = self.visual.config();
         let merge = vision.spatial_merge_size;
         if let Some(c) = cache.as_deref() {
             if c.seq_len != 0 {
-                return Err(Error::Input(format!("a multimodal prefill needs an empty cache, this one holds {} tokens", c.seq_len)));
+                return Err(Error::Input(format!(
+                    "a multimodal prefill needs an empty cache, this one holds {} tokens",
+                    c.seq_len
+                )));
             }
         }
         for img in images {
-            if img.patch_dim != self.visual.patch_dim() || img.pixel_values.len() != img.rows() * img.patch_dim {
+            if img.patch_dim != self.visual.patch_dim()
+                || img.pixel_values.len() != img.rows() * img.patch_dim
+            {
                 return Err(Error::Input(format!(
                     "image {}: patch rows of {} values (grid {:?}) do not fit the tower, which takes {} (3·{}·{}²)",
                     img.label,
@@ -124,8 +171,15 @@ impl Qwen35Vlm {
         let mut embeds = self.lm.model.embed(ids)?;
         if !images.is_empty() {
             let rows: usize = images.iter().map(|i| i.rows()).sum();
-            let pixels: Vec<f32> = images.iter().flat_map(|i| i.pixel_values.iter().copied()).collect();
-            let pixels = Tensor::from_f32(pixels, [rows, self.visual.patch_dim()], &self.lm.model.device())?;
+            let pixels: Vec<f32> = images
+                .iter()
+                .flat_map(|i| i.pixel_values.iter().copied())
+                .collect();
+            let pixels = Tensor::from_f32(
+                pixels,
+                [rows, self.visual.patch_dim()],
+                &self.lm.model.device(),
+            )?;
             let features = self.visual.forward(&pixels, &grids, taps.as_deref_mut())?;
             let pad_rows: Vec<usize> = layout.blocks.iter().flat_map(|&(s, n)| s..s + n).collect();
             embeds = embeds.scatter_rows(&pad_rows, &features)?;
@@ -135,7 +189,11 @@ impl Qwen35Vlm {
         let [t, h, w] = rope.positions.clone();
         let positions = Positions { t, h, w };
         // 5. text stack + head.
-        let mut ctx = ForwardContext { positions: &positions, cache: cache.as_deref_mut(), taps: taps.as_deref_mut() };
+        let mut ctx = ForwardContext {
+            positions: &positions,
+            cache: cache.as_deref_mut(),
+            taps: taps.as_deref_mut(),
+        };
         let hidden = self.lm.model.forward(&embeds, &mut ctx)?;
         let logits = self.lm.logits(&hidden)?;
         if let Some(t) = taps {

@@ -38,19 +38,34 @@ pub struct WeightLoader {
 impl WeightLoader {
     /// A loader over `store` placing tensors on `device`.
     pub fn new(store: Arc<SafetensorsStore>, device: Device, policy: WeightDTypePolicy) -> Self {
-        WeightLoader { store, device, policy, record: Mutex::new(Record::default()), random_seed: None }
+        WeightLoader {
+            store,
+            device,
+            policy,
+            record: Mutex::new(Record::default()),
+            random_seed: None,
+        }
     }
 
     /// A loader that draws every requested float tensor at random (seeded by `seed` and the
     /// tensor's name) instead of reading a checkpoint: see [`super::synthetic`].
     pub fn random(seed: u64, device: Device, policy: WeightDTypePolicy) -> Self {
         let store = SafetensorsStore::empty();
-        WeightLoader { store: Arc::new(store), device, policy, record: Mutex::new(Record::default()), random_seed: Some(seed) }
+        WeightLoader {
+            store: Arc::new(store),
+            device,
+            policy,
+            record: Mutex::new(Record::default()),
+            random_seed: Some(seed),
+        }
     }
 
     /// The root handle (empty prefix).
     pub fn root(&self) -> WeightHandle<'_> {
-        WeightHandle { loader: self, prefix: String::new() }
+        WeightHandle {
+            loader: self,
+            prefix: String::new(),
+        }
     }
 
     /// The store read from.
@@ -113,7 +128,10 @@ pub struct WeightHandle<'a> {
 impl<'a> WeightHandle<'a> {
     /// The handle one level down.
     pub fn pp(&self, name: impl std::fmt::Display) -> WeightHandle<'a> {
-        WeightHandle { loader: self.loader, prefix: self.path(&name.to_string()) }
+        WeightHandle {
+            loader: self.loader,
+            prefix: self.path(&name.to_string()),
+        }
     }
 
     /// The full checkpoint name of `name` under this handle.
@@ -139,7 +157,8 @@ impl<'a> WeightHandle<'a> {
     /// [`WeightDTypePolicy::KeepBf16Matrices`]). Problems are recorded, and a zero placeholder
     /// of the expected shape is returned so loading can continue.
     pub fn get(&self, name: &str, shape: &[usize]) -> Result<Tensor> {
-        let keep_bf16 = self.loader.policy == WeightDTypePolicy::KeepBf16Matrices && shape.len() == 2;
+        let keep_bf16 =
+            self.loader.policy == WeightDTypePolicy::KeepBf16Matrices && shape.len() == 2;
         self.get_impl(&[name], shape, keep_bf16)
     }
 
@@ -151,7 +170,8 @@ impl<'a> WeightHandle<'a> {
     /// The first of several alternative names that exists (e.g. a tied embedding saved as
     /// `lm_head.weight` or `embed_tokens.weight`); recorded as missing under the first name.
     pub fn get_alias(&self, names: &[&str], shape: &[usize]) -> Result<Tensor> {
-        let keep_bf16 = self.loader.policy == WeightDTypePolicy::KeepBf16Matrices && shape.len() == 2;
+        let keep_bf16 =
+            self.loader.policy == WeightDTypePolicy::KeepBf16Matrices && shape.len() == 2;
         self.get_impl(names, shape, keep_bf16)
     }
 
@@ -163,22 +183,39 @@ impl<'a> WeightHandle<'a> {
             let data = super::synthetic::draw(seed, &full, shape);
             self.loader.with_record(|r| r.used.insert(full));
             let t = Tensor::from_f32(data, shape.to_vec(), &device)?;
-            return if keep_bf16 { t.to_dtype(crate::DType::BF16) } else { Ok(t) };
+            return if keep_bf16 {
+                t.to_dtype(crate::DType::BF16)
+            } else {
+                Ok(t)
+            };
         }
-        let found = names.iter().map(|n| self.path(n)).find(|p| store.record(p).is_some());
+        let found = names
+            .iter()
+            .map(|n| self.path(n))
+            .find(|p| store.record(p).is_some());
         let Some(full) = found else {
             let full = self.path(names.first().copied().unwrap_or_default());
-            self.loader.with_record(|r| r.report.missing.push((full, shape.to_vec())));
+            self.loader
+                .with_record(|r| r.report.missing.push((full, shape.to_vec())));
             return Tensor::zeros(shape.to_vec(), &device);
         };
-        let rec = store.record(&full).cloned().ok_or_else(|| Error::Msg(format!("tensor {full} vanished")))?;
+        let rec = store
+            .record(&full)
+            .cloned()
+            .ok_or_else(|| Error::Msg(format!("tensor {full} vanished")))?;
         let problem = self.loader.with_record(|r| {
             r.used.insert(full.clone());
             if !rec.dtype.is_float() {
-                r.report.wrong_dtype.push((full.clone(), "a float type (F32, BF16, F16)".into(), rec.dtype.to_string()));
+                r.report.wrong_dtype.push((
+                    full.clone(),
+                    "a float type (F32, BF16, F16)".into(),
+                    rec.dtype.to_string(),
+                ));
                 true
             } else if rec.shape != shape {
-                r.report.mis_shaped.push((full.clone(), shape.to_vec(), rec.shape.clone()));
+                r.report
+                    .mis_shaped
+                    .push((full.clone(), shape.to_vec(), rec.shape.clone()));
                 true
             } else {
                 false
@@ -199,16 +236,21 @@ impl<'a> WeightHandle<'a> {
         }
         let rec = self.loader.store.record(&full).cloned();
         let Some(rec) = rec else {
-            self.loader.with_record(|r| r.report.missing.push((full, shape.to_vec())));
+            self.loader
+                .with_record(|r| r.report.missing.push((full, shape.to_vec())));
             return Tensor::from_i64(vec![0; shape.iter().product()], shape.to_vec(), &device);
         };
         let ok = self.loader.with_record(|r| {
             r.used.insert(full.clone());
             if rec.dtype != super::StoredDType::I64 {
-                r.report.wrong_dtype.push((full.clone(), "I64".into(), rec.dtype.to_string()));
+                r.report
+                    .wrong_dtype
+                    .push((full.clone(), "I64".into(), rec.dtype.to_string()));
                 false
             } else if rec.shape != shape {
-                r.report.mis_shaped.push((full.clone(), shape.to_vec(), rec.shape.clone()));
+                r.report
+                    .mis_shaped
+                    .push((full.clone(), shape.to_vec(), rec.shape.clone()));
                 false
             } else {
                 true

@@ -21,14 +21,20 @@ pub struct LoadReport {
 impl LoadReport {
     /// True when nothing is missing, unexpected, mis-shaped or wrongly typed.
     pub fn is_clean(&self) -> bool {
-        self.missing.is_empty() && self.unexpected.is_empty() && self.mis_shaped.is_empty() && self.wrong_dtype.is_empty()
+        self.missing.is_empty()
+            && self.unexpected.is_empty()
+            && self.mis_shaped.is_empty()
+            && self.wrong_dtype.is_empty()
     }
 }
 
 impl std::fmt::Display for LoadReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         const SHOW: usize = 20;
-        let list = |f: &mut std::fmt::Formatter<'_>, title: &str, items: Vec<String>| -> std::fmt::Result {
+        let list = |f: &mut std::fmt::Formatter<'_>,
+                    title: &str,
+                    items: Vec<String>|
+         -> std::fmt::Result {
             if items.is_empty() {
                 return Ok(());
             }
@@ -42,9 +48,30 @@ impl std::fmt::Display for LoadReport {
             Ok(())
         };
         writeln!(f, "  loaded: {} tensors", self.loaded)?;
-        list(f, "missing", self.missing.iter().map(|(n, s)| format!("{n} (expected shape {s:?})")).collect())?;
-        list(f, "mis-shaped", self.mis_shaped.iter().map(|(n, e, g)| format!("{n}: expected {e:?}, found {g:?}")).collect())?;
-        list(f, "wrong dtype", self.wrong_dtype.iter().map(|(n, e, g)| format!("{n}: expected {e}, found {g}")).collect())?;
+        list(
+            f,
+            "missing",
+            self.missing
+                .iter()
+                .map(|(n, s)| format!("{n} (expected shape {s:?})"))
+                .collect(),
+        )?;
+        list(
+            f,
+            "mis-shaped",
+            self.mis_shaped
+                .iter()
+                .map(|(n, e, g)| format!("{n}: expected {e:?}, found {g:?}"))
+                .collect(),
+        )?;
+        list(
+            f,
+            "wrong dtype",
+            self.wrong_dtype
+                .iter()
+                .map(|(n, e, g)| format!("{n}: expected {e}, found {g}"))
+                .collect(),
+        )?;
         list(f, "unexpected", self.unexpected.clone())?;
         list(f, "ignored (allow-listed)", self.ignored.clone())?;
         Ok(())

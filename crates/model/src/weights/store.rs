@@ -46,7 +46,10 @@ impl StoredDType {
     }
     /// True for the float types a weight may be stored in.
     pub fn is_float(&self) -> bool {
-        matches!(self, StoredDType::F32 | StoredDType::F16 | StoredDType::BF16)
+        matches!(
+            self,
+            StoredDType::F32 | StoredDType::F16 | StoredDType::BF16
+        )
     }
     /// Bytes per element, when known.
     pub fn size(&self) -> Option<usize> {
@@ -61,10 +64,16 @@ impl StoredDType {
 
 /// Names the tensor whose data runs past the end of a file whose header promised more bytes.
 fn truncation_message(header: &[u8], data_len: usize) -> String {
-    let parsed: Option<serde_json::Map<String, serde_json::Value>> = serde_json::from_slice(header).ok();
+    let parsed: Option<serde_json::Map<String, serde_json::Value>> =
+        serde_json::from_slice(header).ok();
     let overrun = parsed.and_then(|m| {
         m.iter()
-            .filter_map(|(name, v)| Some((name.clone(), v.get("data_offsets")?.get(1)?.as_u64()? as usize)))
+            .filter_map(|(name, v)| {
+                Some((
+                    name.clone(),
+                    v.get("data_offsets")?.get(1)?.as_u64()? as usize,
+                ))
+            })
             .filter(|(_, end)| *end > data_len)
             .min_by_key(|(_, end)| *end)
     });
@@ -131,10 +140,11 @@ impl SafetensorsStore {
             let single = path.join("model.safetensors");
             if index.is_file() {
                 let text = std::fs::read_to_string(&index).map_err(|e| Error::io(&index, e))?;
-                let idx: ShardIndex = serde_json::from_str(&text).map_err(|e| Error::Safetensors {
-                    path: index.display().to_string(),
-                    msg: format!("not a shard index ({e})"),
-                })?;
+                let idx: ShardIndex =
+                    serde_json::from_str(&text).map_err(|e| Error::Safetensors {
+                        path: index.display().to_string(),
+                        msg: format!("not a shard index ({e})"),
+                    })?;
                 let mut shards: Vec<String> = idx.weight_map.values().cloned().collect();
                 shards.sort();
                 shards.dedup();
@@ -149,14 +159,20 @@ impl SafetensorsStore {
                     .collect();
                 v.sort();
                 if v.is_empty() {
-                    return Err(Error::Safetensors { path: path.display().to_string(), msg: "no *.safetensors file in this directory".into() });
+                    return Err(Error::Safetensors {
+                        path: path.display().to_string(),
+                        msg: "no *.safetensors file in this directory".into(),
+                    });
                 }
                 v
             }
         } else {
             vec![path.to_path_buf()]
         };
-        let mut store = SafetensorsStore { files: Vec::new(), tensors: BTreeMap::new() };
+        let mut store = SafetensorsStore {
+            files: Vec::new(),
+            tensors: BTreeMap::new(),
+        };
         for f in files {
             store.add_file(&f)?;
         }
@@ -165,30 +181,50 @@ impl SafetensorsStore {
 
     /// A store with no tensors.
     pub fn empty() -> Self {
-        SafetensorsStore { files: Vec::new(), tensors: BTreeMap::new() }
+        SafetensorsStore {
+            files: Vec::new(),
+            tensors: BTreeMap::new(),
+        }
     }
 
     /// A store over safetensors bytes built in memory (synthetic weights for benchmarks and
     /// tests); `origin` names it in errors.
     pub fn from_bytes(bytes: Vec<u8>, origin: &str) -> Result<Self> {
-        let mut store = SafetensorsStore { files: Vec::new(), tensors: BTreeMap::new() };
+        let mut store = SafetensorsStore {
+            files: Vec::new(),
+            tensors: BTreeMap::new(),
+        };
         store.add_backing(Path::new(origin), Backing::Owned(bytes))?;
         Ok(store)
     }
 
     /// Serialises named f32 tensors (row-major data and shape) to safetensors bytes.
     pub fn serialize_f32(tensors: &[(String, Vec<usize>, Vec<f32>)]) -> Result<Vec<u8>> {
-        let raw: Vec<(String, Vec<usize>, Vec<u8>)> =
-            tensors.iter().map(|(n, s, d)| (n.clone(), s.clone(), d.iter().flat_map(|v| v.to_le_bytes()).collect())).collect();
+        let raw: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
+            .iter()
+            .map(|(n, s, d)| {
+                (
+                    n.clone(),
+                    s.clone(),
+                    d.iter().flat_map(|v| v.to_le_bytes()).collect(),
+                )
+            })
+            .collect();
         let views = raw
             .iter()
             .map(|(n, s, b)| {
                 safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)
                     .map(|v| (n.clone(), v))
-                    .map_err(|e| Error::Safetensors { path: n.clone(), msg: e.to_string() })
+                    .map_err(|e| Error::Safetensors {
+                        path: n.clone(),
+                        msg: e.to_string(),
+                    })
             })
             .collect::<Result<Vec<_>>>()?;
-        safetensors::serialize(views, None).map_err(|e| Error::Safetensors { path: "(in memory)".into(), msg: e.to_string() })
+        safetensors::serialize(views, None).map_err(|e| Error::Safetensors {
+            path: "(in memory)".into(),
+            msg: e.to_string(),
+        })
     }
 
     fn add_file(&mut self, path: &Path) -> Result<()> {
@@ -200,7 +236,10 @@ impl SafetensorsStore {
     }
 
     fn add_backing(&mut self, path: &Path, mmap: Backing) -> Result<()> {
-        let err = |msg: String| Error::Safetensors { path: path.display().to_string(), msg };
+        let err = |msg: String| Error::Safetensors {
+            path: path.display().to_string(),
+            msg,
+        };
         let len = mmap.len();
         if len < 8 {
             return Err(err(format!("file is {len} bytes, shorter than the 8-byte header length (truncated or not safetensors)")));
@@ -238,10 +277,24 @@ impl SafetensorsStore {
             if self.tensors.contains_key(&name) {
                 return Err(err(format!("tensor {name} appears in more than one shard")));
             }
-            self.tensors.insert(name.clone(), TensorRecord { file: file_idx, dtype, shape: info.shape.clone(), start, end });
+            self.tensors.insert(
+                name.clone(),
+                TensorRecord {
+                    file: file_idx,
+                    dtype,
+                    shape: info.shape.clone(),
+                    start,
+                    end,
+                },
+            );
         }
         let metadata = meta.metadata().clone().unwrap_or_default();
-        self.files.push(MappedFile { path: path.to_path_buf(), mmap, data_start, metadata });
+        self.files.push(MappedFile {
+            path: path.to_path_buf(),
+            mmap,
+            data_start,
+            metadata,
+        });
         Ok(())
     }
 
@@ -288,27 +341,52 @@ impl SafetensorsStore {
     /// Reads a tensor, converting on the way: floats become f32, or stay bf16 when `keep_bf16`
     /// and stored as bf16; I64 stays I64.
     pub fn load(&self, name: &str, device: &Device, keep_bf16: bool) -> Result<Tensor> {
-        let r = self.tensors.get(name).ok_or_else(|| Error::Msg(format!("tensor {name} is not in the checkpoint")))?;
+        let r = self
+            .tensors
+            .get(name)
+            .ok_or_else(|| Error::Msg(format!("tensor {name} is not in the checkpoint")))?;
         let bytes = self.bytes(r);
         let shape = r.shape.clone();
         // Copies go through from_le_bytes: no alignment assumption about the mapped data.
         match &r.dtype {
-            StoredDType::F32 => Tensor::from_f32(bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(), shape, device),
+            StoredDType::F32 => Tensor::from_f32(
+                bytes
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect(),
+                shape,
+                device,
+            ),
             StoredDType::BF16 => {
-                let v: Vec<bf16> = bytes.chunks_exact(2).map(|c| bf16::from_le_bytes([c[0], c[1]])).collect();
+                let v: Vec<bf16> = bytes
+                    .chunks_exact(2)
+                    .map(|c| bf16::from_le_bytes([c[0], c[1]]))
+                    .collect();
                 if keep_bf16 {
                     Tensor::from_bf16(v, shape, device)
                 } else {
                     Tensor::from_f32(v.iter().map(|x| x.to_f32()).collect(), shape, device)
                 }
             }
-            StoredDType::F16 => Tensor::from_f32(bytes.chunks_exact(2).map(|c| f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(), shape, device),
-            StoredDType::I64 => Tensor::from_i64(
-                bytes.chunks_exact(8).map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])).collect(),
+            StoredDType::F16 => Tensor::from_f32(
+                bytes
+                    .chunks_exact(2)
+                    .map(|c| f16::from_le_bytes([c[0], c[1]]).to_f32())
+                    .collect(),
                 shape,
                 device,
             ),
-            StoredDType::Other(d) => Err(Error::Msg(format!("tensor {name} has unsupported dtype {d}"))),
+            StoredDType::I64 => Tensor::from_i64(
+                bytes
+                    .chunks_exact(8)
+                    .map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
+                    .collect(),
+                shape,
+                device,
+            ),
+            StoredDType::Other(d) => Err(Error::Msg(format!(
+                "tensor {name} has unsupported dtype {d}"
+            ))),
         }
     }
 }

@@ -13,7 +13,9 @@ const BLOCK: usize = 1 << 16;
 
 /// FNV-1a of a tensor name: each tensor gets its own stream.
 fn name_hash(name: &str) -> u64 {
-    name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+    name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
 }
 
 /// Draws one tensor by what its name says it is: log decay rates, biases, norm weights
@@ -23,7 +25,9 @@ pub(crate) fn draw(seed: u64, name: &str, shape: &[usize]) -> Vec<f32> {
     let n: usize = shape.iter().product();
     let fan_in = shape.last().copied().unwrap_or(1).max(1) as f64;
     let base = seed ^ name_hash(name);
-    let plain_norm = shape.len() == 1 && name.ends_with("weight") && (name.contains("linear_attn.norm") || name.contains("visual"));
+    let plain_norm = shape.len() == 1
+        && name.ends_with("weight")
+        && (name.contains("linear_attn.norm") || name.contains("visual"));
     let value = move |rng: &mut SeededRng| -> f32 {
         let v = if name.ends_with("A_log") {
             (0.01 + rng.uniform() * 15.99).ln()
@@ -41,16 +45,24 @@ pub(crate) fn draw(seed: u64, name: &str, shape: &[usize]) -> Vec<f32> {
         v as f32
     };
     let mut out = vec![0.0f32; n];
-    out.par_chunks_mut(BLOCK).enumerate().for_each(|(b, chunk)| {
-        let mut rng = SeededRng::new(base.wrapping_add((b as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)));
-        chunk.iter_mut().for_each(|v| *v = value(&mut rng));
-    });
+    out.par_chunks_mut(BLOCK)
+        .enumerate()
+        .for_each(|(b, chunk)| {
+            let mut rng =
+                SeededRng::new(base.wrapping_add((b as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)));
+            chunk.iter_mut().for_each(|v| *v = value(&mut rng));
+        });
     out
 }
 
 /// Loads a model with seeded random weights (drawn in f32; the `policy` decides how the loaded
 /// model keeps them).
-pub fn synthesize<T>(device: &Device, seed: u64, policy: WeightDTypePolicy, load: impl Fn(&WeightHandle<'_>) -> Result<T>) -> Result<T> {
+pub fn synthesize<T>(
+    device: &Device,
+    seed: u64,
+    policy: WeightDTypePolicy,
+    load: impl Fn(&WeightHandle<'_>) -> Result<T>,
+) -> Result<T> {
     let loader = WeightLoader::random(seed, *device, policy);
     load(&loader.root())
 }

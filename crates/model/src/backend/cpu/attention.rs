@@ -1,8 +1,8 @@
 //! Multi-head attention with grouped K/V heads on token-major tensors, one rayon task per query
 //! head; scores and the weighted sum go through faer on strided views (no gathers).
 
-use super::gemm::matmul_f32_strided;
 use super::fastmath;
+use super::gemm::matmul_f32_strided;
 use super::norm::softmax_in_place;
 use crate::backend::AttentionDims;
 use faer::Par;
@@ -11,14 +11,22 @@ use rayon::prelude::*;
 /// Which keys a query row sees, resolved to CPU data.
 pub(crate) enum CpuMask<'a> {
     None,
-    Causal { offset: usize },
+    Causal {
+        offset: usize,
+    },
     /// [lq, lk], 1 visible, 0 hidden.
     Visible(&'a [f32]),
 }
 
 /// out [lq, heads, v_dim] = softmax(q kᵀ·scale + mask) v, with query head h reading kv head
 /// h / (heads / kv_heads).
-pub(crate) fn attention(q: &[f32], k: &[f32], v: &[f32], d: AttentionDims, mask: &CpuMask<'_>) -> Vec<f32> {
+pub(crate) fn attention(
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    d: AttentionDims,
+    mask: &CpuMask<'_>,
+) -> Vec<f32> {
     let group = d.heads / d.kv_heads;
     let per_head: Vec<Vec<f32>> = (0..d.heads)
         .into_par_iter()
@@ -51,7 +59,13 @@ pub(crate) fn attention(q: &[f32], k: &[f32], v: &[f32], d: AttentionDims, mask:
                     CpuMask::Visible(m) => live
                         .iter_mut()
                         .zip(&m[i * d.lk..i * d.lk + limit])
-                        .for_each(|(s, &vis)| *s = if vis != 0.0 { *s * d.scale } else { f32::NEG_INFINITY }),
+                        .for_each(|(s, &vis)| {
+                            *s = if vis != 0.0 {
+                                *s * d.scale
+                            } else {
+                                f32::NEG_INFINITY
+                            }
+                        }),
                     _ => live.iter_mut().for_each(|s| *s *= d.scale),
                 });
                 softmax_in_place(live);
@@ -87,11 +101,21 @@ pub(crate) fn attention(q: &[f32], k: &[f32], v: &[f32], d: AttentionDims, mask:
 
 /// Block-diagonal bidirectional attention (one segment per image): each segment of consecutive
 /// tokens attends only within itself.
-pub(crate) fn segment_attention(q: &[f32], k: &[f32], v: &[f32], d: AttentionDims, segments: &[usize]) -> Vec<f32> {
+pub(crate) fn segment_attention(
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    d: AttentionDims,
+    segments: &[usize],
+) -> Vec<f32> {
     let mut out = Vec::with_capacity(d.lq * d.heads * d.v_dim);
     let mut start = 0;
     for &len in segments {
-        let seg = AttentionDims { lq: len, lk: len, ..d };
+        let seg = AttentionDims {
+            lq: len,
+            lk: len,
+            ..d
+        };
         let qs = &q[start * d.heads * d.head_dim..(start + len) * d.heads * d.head_dim];
         let ks = &k[start * d.kv_heads * d.head_dim..(start + len) * d.kv_heads * d.head_dim];
         let vs = &v[start * d.kv_heads * d.v_dim..(start + len) * d.kv_heads * d.v_dim];

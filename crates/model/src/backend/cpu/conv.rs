@@ -6,7 +6,14 @@ use rayon::prelude::*;
 
 /// x [len, channels], weight [channels, kernel], state [kernel, channels] (zeros when absent).
 /// Returns (silu(conv) [len, channels], new state [kernel, channels]).
-pub(crate) fn causal_conv1d_silu(x: &[f32], weight: &[f32], state: Option<&[f32]>, len: usize, channels: usize, kernel: usize) -> (Vec<f32>, Vec<f32>) {
+pub(crate) fn causal_conv1d_silu(
+    x: &[f32],
+    weight: &[f32],
+    state: Option<&[f32]>,
+    len: usize,
+    channels: usize,
+    kernel: usize,
+) -> (Vec<f32>, Vec<f32>) {
     // ext = [state; x]: token t's window is ext rows t+1 ..= t+kernel (tap kernel-1 is token t).
     let mut ext = Vec::with_capacity((kernel + len) * channels);
     match state {
@@ -29,7 +36,9 @@ pub(crate) fn causal_conv1d_silu(x: &[f32], weight: &[f32], state: Option<&[f32]
             for j in 0..kernel {
                 let w = &taps[j * channels..(j + 1) * channels];
                 let x = &ext[(t + 1 + j) * channels..(t + 2 + j) * channels];
-                o.iter_mut().zip(w.iter().zip(x)).for_each(|(o, (&w, &x))| *o += w * x);
+                o.iter_mut()
+                    .zip(w.iter().zip(x))
+                    .for_each(|(o, (&w, &x))| *o += w * x);
             }
             o.iter_mut().for_each(|v| *v = silu(*v));
         })

@@ -44,7 +44,15 @@ fn flushing_denormals<T>(f: impl FnOnce() -> T) -> T {
     f()
 }
 
-fn gather_head(q: &[f32], k: &[f32], v: &[f32], g: &[f32], beta: &[f32], d: &DeltaRuleDims, h: usize) -> HeadInputs {
+fn gather_head(
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    g: &[f32],
+    beta: &[f32],
+    d: &DeltaRuleDims,
+    h: usize,
+) -> HeadInputs {
     let kh = h / (d.v_heads / d.k_heads);
     let mut hi = HeadInputs {
         q: Vec::with_capacity(d.len * d.k_dim),
@@ -85,8 +93,12 @@ fn recurrent_head(hi: &HeadInputs, s: &mut [f32], dk: usize, dv: usize) -> Vec<f
         let o = &mut out[t * dv..(t + 1) * dv];
         for i in 0..dk {
             let row = &mut s[i * dv..(i + 1) * dv];
-            row.iter_mut().zip(&delta).for_each(|(r, &d)| *r += kt[i] * d);
-            o.iter_mut().zip(row.iter()).for_each(|(o, &r)| *o += qt[i] * r);
+            row.iter_mut()
+                .zip(&delta)
+                .for_each(|(r, &d)| *r += kt[i] * d);
+            o.iter_mut()
+                .zip(row.iter())
+                .for_each(|(o, &r)| *o += qt[i] * r);
         }
     }
     out
@@ -130,7 +142,10 @@ fn chunked_head(hi: &HeadInputs, s: &mut [f32], dk: usize, dv: usize, chunk: usi
                 if a_im != 0.0 {
                     let (done, row_i) = t_mat.split_at_mut(i * c);
                     let row_m = &done[m * c..m * c + m + 1];
-                    row_i[..m + 1].iter_mut().zip(row_m).for_each(|(ti, &tm)| *ti -= a_im * tm);
+                    row_i[..m + 1]
+                        .iter_mut()
+                        .zip(row_m)
+                        .for_each(|(ti, &tm)| *ti -= a_im * tm);
                 }
             }
         }
@@ -139,8 +154,14 @@ fn chunked_head(hi: &HeadInputs, s: &mut [f32], dk: usize, dv: usize, chunk: usi
         let mut bk = vec![0.0f32; c * dk];
         for i in 0..c {
             let eg = gcum[i].exp() as f32;
-            bv[i * dv..(i + 1) * dv].iter_mut().zip(&vc[i * dv..(i + 1) * dv]).for_each(|(o, &x)| *o = beta[i] * x);
-            bk[i * dk..(i + 1) * dk].iter_mut().zip(&kc[i * dk..(i + 1) * dk]).for_each(|(o, &x)| *o = beta[i] * eg * x);
+            bv[i * dv..(i + 1) * dv]
+                .iter_mut()
+                .zip(&vc[i * dv..(i + 1) * dv])
+                .for_each(|(o, &x)| *o = beta[i] * x);
+            bk[i * dk..(i + 1) * dk]
+                .iter_mut()
+                .zip(&kc[i * dk..(i + 1) * dk])
+                .for_each(|(o, &x)| *o = beta[i] * eg * x);
         }
         let mut u = vec![0.0f32; c * dv];
         matmul_f32(&mut u, &t_mat, &bv, c, c, dv, false, false, Par::Seq);
@@ -155,9 +176,15 @@ fn chunked_head(hi: &HeadInputs, s: &mut [f32], dk: usize, dv: usize, chunk: usi
         let mut q_decayed = qc.to_vec();
         for i in 0..c {
             let eg = gcum[i].exp() as f32;
-            q_decayed[i * dk..(i + 1) * dk].iter_mut().for_each(|x| *x *= eg);
+            q_decayed[i * dk..(i + 1) * dk]
+                .iter_mut()
+                .for_each(|x| *x *= eg);
             for j in 0..c {
-                qk[i * c + j] = if j <= i { qk[i * c + j] * decay(i, j) } else { 0.0 };
+                qk[i * c + j] = if j <= i {
+                    qk[i * c + j] * decay(i, j)
+                } else {
+                    0.0
+                };
             }
         }
         let o = &mut out[start * dv..(start + c) * dv];

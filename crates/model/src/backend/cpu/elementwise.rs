@@ -54,7 +54,9 @@ fn apply(out: &mut [f32], x: &[f32], op: UnaryOp) {
 pub(crate) fn unary(x: &[f32], op: UnaryOp) -> Vec<f32> {
     let mut out = vec![0.0f32; x.len()];
     if x.len() >= 2 * PAR_CHUNK {
-        out.par_chunks_mut(PAR_CHUNK).zip(x.par_chunks(PAR_CHUNK)).for_each(|(o, i)| apply(o, i, op));
+        out.par_chunks_mut(PAR_CHUNK)
+            .zip(x.par_chunks(PAR_CHUNK))
+            .for_each(|(o, i)| apply(o, i, op));
     } else {
         apply(&mut out, x, op);
     }
@@ -73,10 +75,14 @@ pub(crate) fn binary(lhs: &[f32], rhs: &[f32], op: BinaryOp) -> Vec<f32> {
     let mut out = vec![0.0f32; lhs.len()];
     let n = rhs.len();
     if n == lhs.len() {
-        out.iter_mut().zip(lhs.iter().zip(rhs)).for_each(|(o, (&a, &b))| *o = f(a, b));
+        out.iter_mut()
+            .zip(lhs.iter().zip(rhs))
+            .for_each(|(o, (&a, &b))| *o = f(a, b));
     } else {
         let rows = |(o, a): (&mut [f32], &[f32])| {
-            o.iter_mut().zip(a.iter().zip(rhs)).for_each(|(o, (&a, &b))| *o = f(a, b))
+            o.iter_mut()
+                .zip(a.iter().zip(rhs))
+                .for_each(|(o, (&a, &b))| *o = f(a, b))
         };
         if lhs.len() >= 2 * PAR_CHUNK {
             out.par_chunks_mut(n).zip(lhs.par_chunks(n)).for_each(rows);

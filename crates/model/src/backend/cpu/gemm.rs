@@ -36,7 +36,9 @@ fn clear_upper_state(par: Par) {
 
 /// The parallelism to use for one product of this size, from outside any rayon task.
 pub(crate) fn par_for(m: usize, k: usize, n: usize) -> Par {
-    if m.saturating_mul(k).saturating_mul(n) >= PARALLEL_MIN_MACS && rayon::current_num_threads() > 1 {
+    if m.saturating_mul(k).saturating_mul(n) >= PARALLEL_MIN_MACS
+        && rayon::current_num_threads() > 1
+    {
         Par::rayon(0)
     } else {
         Par::Seq
@@ -98,7 +100,11 @@ pub(crate) fn matmul_f32_strided(
     // faer 0.24.4's `from_row_major_slice_with_stride_mut` builds a column-major view (it passes
     // the row stride as the column stride); the transposed column-major view is the correct one.
     let c = MatMut::from_column_major_slice_with_stride_mut(c, n, m, ldc).transpose_mut();
-    let accum = if accumulate { Accum::Add } else { Accum::Replace };
+    let accum = if accumulate {
+        Accum::Add
+    } else {
+        Accum::Replace
+    };
     faer::linalg::matmul::matmul(c, accum, a, b, 1.0f32, par);
     clear_upper_state(par);
 }

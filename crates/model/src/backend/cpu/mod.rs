@@ -10,7 +10,10 @@ mod norm;
 pub(crate) mod packed_gemm;
 mod rope;
 
-use crate::backend::{AttentionDims, BackendStorage, BinaryOp, DeltaRuleDims, DeltaRuleMode, MaskSpec, MatmulDims, NormOp, Storage, UnaryOp};
+use crate::backend::{
+    AttentionDims, BackendStorage, BinaryOp, DeltaRuleDims, DeltaRuleMode, MaskSpec, MatmulDims,
+    NormOp, Storage, UnaryOp,
+};
 use crate::{DType, Device, Error, Result};
 use half::bf16;
 use packed_gemm::PackedWeight;
@@ -33,7 +36,11 @@ impl CpuStorage {
         match self {
             CpuStorage::F32(v) => Ok(v),
             CpuStorage::Packed(_) => Err(Error::PackedWeight { op }),
-            other => Err(Error::DType { op, expected: "f32", found: other.dtype() }),
+            other => Err(Error::DType {
+                op,
+                expected: "f32",
+                found: other.dtype(),
+            }),
         }
     }
 
@@ -43,7 +50,13 @@ impl CpuStorage {
             CpuStorage::F32(v) => PackedWeight::from_f32(v, n, k)?,
             CpuStorage::BF16(v) => PackedWeight::from_bf16(v, n, k)?,
             CpuStorage::Packed(p) => p.clone(),
-            CpuStorage::I64(_) => return Err(Error::DType { op: "pack_for_linear", expected: "f32 or bf16", found: DType::I64 }),
+            CpuStorage::I64(_) => {
+                return Err(Error::DType {
+                    op: "pack_for_linear",
+                    expected: "f32 or bf16",
+                    found: DType::I64,
+                })
+            }
         }))
     }
 }
@@ -87,7 +100,11 @@ impl BackendStorage for CpuStorage {
     fn to_i64_vec(&self) -> Result<Vec<i64>> {
         match self {
             CpuStorage::I64(v) => Ok(v.clone()),
-            other => Err(Error::DType { op: "to_i64_vec", expected: "i64", found: other.dtype() }),
+            other => Err(Error::DType {
+                op: "to_i64_vec",
+                expected: "i64",
+                found: other.dtype(),
+            }),
         }
     }
 
@@ -101,8 +118,15 @@ impl BackendStorage for CpuStorage {
             (CpuStorage::Packed(p), DType::F32) => CpuStorage::F32(p.to_f32_row_major()),
             (s, d) if s.dtype() == d => s.clone(),
             (s, DType::F32) => CpuStorage::F32(s.to_f32_vec()?),
-            (CpuStorage::F32(v), DType::BF16) => CpuStorage::BF16(v.iter().map(|&x| bf16::from_f32(x)).collect()),
-            (s, d) => return Err(Error::Msg(format!("no conversion from {} to {d}", s.dtype()))),
+            (CpuStorage::F32(v), DType::BF16) => {
+                CpuStorage::BF16(v.iter().map(|&x| bf16::from_f32(x)).collect())
+            }
+            (s, d) => {
+                return Err(Error::Msg(format!(
+                    "no conversion from {} to {d}",
+                    s.dtype()
+                )))
+            }
         })
     }
 
@@ -116,7 +140,13 @@ impl BackendStorage for CpuStorage {
             let (mk, mn) = (d.m * d.k, d.m * d.n);
             let mut c = vec![0.0f32; d.batch * mn];
             for i in 0..d.batch {
-                packed_gemm::gemm_packed(&a[i * mk..(i + 1) * mk], d.m, w, &mut c[i * mn..(i + 1) * mn], false)?;
+                packed_gemm::gemm_packed(
+                    &a[i * mk..(i + 1) * mk],
+                    d.m,
+                    w,
+                    &mut c[i * mn..(i + 1) * mn],
+                    false,
+                )?;
             }
             return Ok(CpuStorage::F32(c));
         }
@@ -128,16 +158,46 @@ impl BackendStorage for CpuStorage {
                 widened = bf16_to_f32(v);
                 &widened
             }
-            other => return Err(Error::DType { op: "matmul (rhs)", expected: "f32 or bf16", found: other.dtype() }),
+            other => {
+                return Err(Error::DType {
+                    op: "matmul (rhs)",
+                    expected: "f32 or bf16",
+                    found: other.dtype(),
+                })
+            }
         };
         let (mk, kn, mn) = (d.m * d.k, d.k * d.n, d.m * d.n);
         let mut c = vec![0.0f32; d.batch * mn];
         if d.batch == 1 {
-            gemm::matmul_f32(&mut c, a, b, d.m, d.k, d.n, d.rhs_transposed, false, gemm::par_for(d.m, d.k, d.n));
+            gemm::matmul_f32(
+                &mut c,
+                a,
+                b,
+                d.m,
+                d.k,
+                d.n,
+                d.rhs_transposed,
+                false,
+                gemm::par_for(d.m, d.k, d.n),
+            );
         } else {
             c.par_chunks_mut(mn.max(1)).enumerate().for_each(|(i, ci)| {
-                let bi = if d.rhs_shared { b } else { &b[i * kn..(i + 1) * kn] };
-                gemm::matmul_f32(ci, &a[i * mk..(i + 1) * mk], bi, d.m, d.k, d.n, d.rhs_transposed, false, faer::Par::Seq);
+                let bi = if d.rhs_shared {
+                    b
+                } else {
+                    &b[i * kn..(i + 1) * kn]
+                };
+                gemm::matmul_f32(
+                    ci,
+                    &a[i * mk..(i + 1) * mk],
+                    bi,
+                    d.m,
+                    d.k,
+                    d.n,
+                    d.rhs_transposed,
+                    false,
+                    faer::Par::Seq,
+                );
             });
         }
         Ok(CpuStorage::F32(c))
@@ -149,7 +209,14 @@ impl BackendStorage for CpuStorage {
             // The output starts as the bias rows and the products accumulate onto it (torch's
             // addmm order): no second pass over a fresh tensor.
             if w.n() != d.n || w.k() != d.k || b.len() != d.n {
-                return Err(Error::Shape(format!("linear: weight [{}, {}], bias {} for [{}, {}]", w.n(), w.k(), b.len(), d.n, d.k)));
+                return Err(Error::Shape(format!(
+                    "linear: weight [{}, {}], bias {} for [{}, {}]",
+                    w.n(),
+                    w.k(),
+                    b.len(),
+                    d.n,
+                    d.k
+                )));
             }
             let mut c = Vec::with_capacity(d.m * d.n);
             for _ in 0..d.m {
@@ -176,13 +243,29 @@ impl BackendStorage for CpuStorage {
     }
 
     fn binary(&self, rhs: &Self, op: BinaryOp) -> Result<Self> {
-        Ok(CpuStorage::F32(elementwise::binary(self.f32("binary (lhs)")?, rhs.f32("binary (rhs)")?, op)))
+        Ok(CpuStorage::F32(elementwise::binary(
+            self.f32("binary (lhs)")?,
+            rhs.f32("binary (rhs)")?,
+            op,
+        )))
     }
 
-    fn norm(&self, op: NormOp, row_len: usize, weight: Option<&Self>, bias: Option<&Self>) -> Result<Self> {
+    fn norm(
+        &self,
+        op: NormOp,
+        row_len: usize,
+        weight: Option<&Self>,
+        bias: Option<&Self>,
+    ) -> Result<Self> {
         let w = weight.map(|w| w.f32("norm weight")).transpose()?;
         let b = bias.map(|b| b.f32("norm bias")).transpose()?;
-        Ok(CpuStorage::F32(norm::norm(self.f32("norm")?, op, row_len, w, b)))
+        Ok(CpuStorage::F32(norm::norm(
+            self.f32("norm")?,
+            op,
+            row_len,
+            w,
+            b,
+        )))
     }
 
     fn gated_rms_norm(&self, gate: &Self, weight: &Self, eps: f32, row_len: usize) -> Result<Self> {
@@ -196,31 +279,95 @@ impl BackendStorage for CpuStorage {
     }
 
     fn softmax_rows(&self, row_len: usize) -> Result<Self> {
-        Ok(CpuStorage::F32(norm::softmax_rows(self.f32("softmax")?, row_len)))
+        Ok(CpuStorage::F32(norm::softmax_rows(
+            self.f32("softmax")?,
+            row_len,
+        )))
     }
 
-    fn rope(&self, cos: &Self, sin: &Self, tokens: usize, heads: usize, head_dim: usize, rotary_dim: usize) -> Result<Self> {
-        Ok(CpuStorage::F32(rope::rope(self.f32("rope")?, cos.f32("rope cos")?, sin.f32("rope sin")?, tokens, heads, head_dim, rotary_dim)))
+    fn rope(
+        &self,
+        cos: &Self,
+        sin: &Self,
+        tokens: usize,
+        heads: usize,
+        head_dim: usize,
+        rotary_dim: usize,
+    ) -> Result<Self> {
+        Ok(CpuStorage::F32(rope::rope(
+            self.f32("rope")?,
+            cos.f32("rope cos")?,
+            sin.f32("rope sin")?,
+            tokens,
+            heads,
+            head_dim,
+            rotary_dim,
+        )))
     }
 
-    fn attention(&self, k: &Self, v: &Self, dims: AttentionDims, mask: &MaskSpec<'_>) -> Result<Self> {
-        let (q, k, v) = (self.f32("attention q")?, k.f32("attention k")?, v.f32("attention v")?);
+    fn attention(
+        &self,
+        k: &Self,
+        v: &Self,
+        dims: AttentionDims,
+        mask: &MaskSpec<'_>,
+    ) -> Result<Self> {
+        let (q, k, v) = (
+            self.f32("attention q")?,
+            k.f32("attention k")?,
+            v.f32("attention v")?,
+        );
         let out = match mask {
             MaskSpec::None => attention::attention(q, k, v, dims, &attention::CpuMask::None),
-            MaskSpec::Causal { offset } => attention::attention(q, k, v, dims, &attention::CpuMask::Causal { offset: *offset }),
-            MaskSpec::Visible(m) => attention::attention(q, k, v, dims, &attention::CpuMask::Visible(cpu(m).f32("attention mask")?)),
+            MaskSpec::Causal { offset } => attention::attention(
+                q,
+                k,
+                v,
+                dims,
+                &attention::CpuMask::Causal { offset: *offset },
+            ),
+            MaskSpec::Visible(m) => attention::attention(
+                q,
+                k,
+                v,
+                dims,
+                &attention::CpuMask::Visible(cpu(m).f32("attention mask")?),
+            ),
             MaskSpec::Segments(s) => attention::segment_attention(q, k, v, dims, s),
         };
         Ok(CpuStorage::F32(out))
     }
 
-    fn causal_conv1d_silu(&self, weight: &Self, state: Option<&Self>, len: usize, channels: usize, kernel: usize) -> Result<(Self, Self)> {
+    fn causal_conv1d_silu(
+        &self,
+        weight: &Self,
+        state: Option<&Self>,
+        len: usize,
+        channels: usize,
+        kernel: usize,
+    ) -> Result<(Self, Self)> {
         let st = state.map(|s| s.f32("conv state")).transpose()?;
-        let (y, s) = conv::causal_conv1d_silu(self.f32("causal_conv1d")?, weight.f32("conv weight")?, st, len, channels, kernel);
+        let (y, s) = conv::causal_conv1d_silu(
+            self.f32("causal_conv1d")?,
+            weight.f32("conv weight")?,
+            st,
+            len,
+            channels,
+            kernel,
+        );
         Ok((CpuStorage::F32(y), CpuStorage::F32(s)))
     }
 
-    fn gated_delta_rule(&self, k: &Self, v: &Self, g: &Self, beta: &Self, state: Option<&Self>, dims: DeltaRuleDims, mode: DeltaRuleMode) -> Result<(Self, Self)> {
+    fn gated_delta_rule(
+        &self,
+        k: &Self,
+        v: &Self,
+        g: &Self,
+        beta: &Self,
+        state: Option<&Self>,
+        dims: DeltaRuleDims,
+        mode: DeltaRuleMode,
+    ) -> Result<(Self, Self)> {
         let st = state.map(|s| s.f32("delta rule state")).transpose()?;
         let chunk = match mode {
             DeltaRuleMode::Recurrent => None,
@@ -247,7 +394,13 @@ impl BackendStorage for CpuStorage {
                 CpuStorage::F32(v) => o.copy_from_slice(&v[r]),
                 CpuStorage::BF16(v) => o.iter_mut().zip(&v[r]).for_each(|(o, x)| *o = x.to_f32()),
                 CpuStorage::Packed(p) => p.row_into(id, o),
-                CpuStorage::I64(_) => return Err(Error::DType { op: "index_select_rows", expected: "f32 or bf16", found: DType::I64 }),
+                CpuStorage::I64(_) => {
+                    return Err(Error::DType {
+                        op: "index_select_rows",
+                        expected: "f32 or bf16",
+                        found: DType::I64,
+                    })
+                }
             }
         }
         Ok(CpuStorage::F32(out))
@@ -257,7 +410,8 @@ impl BackendStorage for CpuStorage {
         let mut out = self.f32("scatter_rows")?.to_vec();
         let src = src.f32("scatter_rows src")?;
         for (i, &r) in rows.iter().enumerate() {
-            out[r * row_len..(r + 1) * row_len].copy_from_slice(&src[i * row_len..(i + 1) * row_len]);
+            out[r * row_len..(r + 1) * row_len]
+                .copy_from_slice(&src[i * row_len..(i + 1) * row_len]);
         }
         Ok(CpuStorage::F32(out))
     }
@@ -313,7 +467,10 @@ impl BackendStorage for CpuStorage {
     }
 
     fn cat_last(parts: &[&Self], row_lens: &[usize]) -> Result<Self> {
-        let slices = parts.iter().map(|p| p.f32("cat")).collect::<Result<Vec<_>>>()?;
+        let slices = parts
+            .iter()
+            .map(|p| p.f32("cat"))
+            .collect::<Result<Vec<_>>>()?;
         let rows = match (slices.first(), row_lens.first()) {
             (Some(s), Some(&l)) if l > 0 => s.len() / l,
             _ => 0,

@@ -11,9 +11,13 @@ fn for_rows(out: &mut [f32], x: &[f32], row_len: usize, f: impl Fn(&mut [f32], &
         return;
     }
     if x.len() >= 1 << 15 {
-        out.par_chunks_mut(row_len).zip(x.par_chunks(row_len)).for_each(|(o, r)| f(o, r));
+        out.par_chunks_mut(row_len)
+            .zip(x.par_chunks(row_len))
+            .for_each(|(o, r)| f(o, r));
     } else {
-        out.chunks_mut(row_len).zip(x.chunks(row_len)).for_each(|(o, r)| f(o, r));
+        out.chunks_mut(row_len)
+            .zip(x.chunks(row_len))
+            .for_each(|(o, r)| f(o, r));
     }
 }
 
@@ -21,7 +25,13 @@ fn sum_sq(r: &[f32]) -> f64 {
     r.iter().map(|&v| (v as f64) * (v as f64)).sum()
 }
 
-pub(crate) fn norm(x: &[f32], op: NormOp, row_len: usize, weight: Option<&[f32]>, bias: Option<&[f32]>) -> Vec<f32> {
+pub(crate) fn norm(
+    x: &[f32],
+    op: NormOp,
+    row_len: usize,
+    weight: Option<&[f32]>,
+    bias: Option<&[f32]>,
+) -> Vec<f32> {
     let mut out = vec![0.0f32; x.len()];
     for_rows(&mut out, x, row_len, |o, r| {
         match op {
@@ -35,10 +45,13 @@ pub(crate) fn norm(x: &[f32], op: NormOp, row_len: usize, weight: Option<&[f32]>
             }
             NormOp::Layer { eps } => {
                 let mean = r.iter().map(|&v| v as f64).sum::<f64>() / row_len as f64;
-                let var = r.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / row_len as f64;
+                let var =
+                    r.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / row_len as f64;
                 let inv = 1.0 / (var as f32 + eps).sqrt();
                 let mean = mean as f32;
-                o.iter_mut().zip(r).for_each(|(o, &v)| *o = (v - mean) * inv);
+                o.iter_mut()
+                    .zip(r)
+                    .for_each(|(o, &v)| *o = (v - mean) * inv);
             }
         }
         if let Some(w) = weight {
@@ -51,7 +64,13 @@ pub(crate) fn norm(x: &[f32], op: NormOp, row_len: usize, weight: Option<&[f32]>
     out
 }
 
-pub(crate) fn gated_rms_norm(x: &[f32], gate: &[f32], weight: &[f32], eps: f32, row_len: usize) -> Vec<f32> {
+pub(crate) fn gated_rms_norm(
+    x: &[f32],
+    gate: &[f32],
+    weight: &[f32],
+    eps: f32,
+    row_len: usize,
+) -> Vec<f32> {
     let mut out = norm(x, NormOp::Rms { eps }, row_len, Some(weight), None);
     fastmath::dispatch(|| out.iter_mut().zip(gate).for_each(|(o, &g)| *o *= silu(g)));
     out
@@ -65,9 +84,17 @@ pub(crate) fn softmax_in_place(row: &mut [f32]) {
     let mut maxes = [f32::NEG_INFINITY; LANES];
     let mut chunks = row.chunks_exact(LANES);
     for chunk in &mut chunks {
-        maxes.iter_mut().zip(chunk).for_each(|(m, &x)| *m = m.max(x));
+        maxes
+            .iter_mut()
+            .zip(chunk)
+            .for_each(|(m, &x)| *m = m.max(x));
     }
-    let max = chunks.remainder().iter().chain(&maxes).copied().fold(f32::NEG_INFINITY, f32::max);
+    let max = chunks
+        .remainder()
+        .iter()
+        .chain(&maxes)
+        .copied()
+        .fold(f32::NEG_INFINITY, f32::max);
     if max == f32::NEG_INFINITY {
         row.fill(0.0);
         return;

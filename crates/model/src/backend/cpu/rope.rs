@@ -1,7 +1,15 @@
 //! Rotary position embedding on the first `rotary_dim` dims of each head, NeoX pairing
 //! (dim i with i + rotary_dim/2): x' = x·cos + rotate_half(x)·sin.
 
-pub(crate) fn rope(x: &[f32], cos: &[f32], sin: &[f32], tokens: usize, heads: usize, head_dim: usize, rotary_dim: usize) -> Vec<f32> {
+pub(crate) fn rope(
+    x: &[f32],
+    cos: &[f32],
+    sin: &[f32],
+    tokens: usize,
+    heads: usize,
+    head_dim: usize,
+    rotary_dim: usize,
+) -> Vec<f32> {
     let mut out = x.to_vec();
     let half = rotary_dim / 2;
     for t in 0..tokens {

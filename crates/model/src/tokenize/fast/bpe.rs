@@ -25,7 +25,8 @@ use tokenizers::utils::SysRegex;
 use tokenizers::Tokenizer;
 
 /// `ByteLevel`'s split pattern (pre_tokenizers/byte_level.rs of tokenizers 0.22).
-const BYTE_LEVEL_PATTERN: &str = r"'s|'t|'re|'ve|'m|'ll|'d| ?\p{L}+| ?\p{N}+| ?[^\s\p{L}\p{N}]+|\s+(?!\S)|\s+";
+const BYTE_LEVEL_PATTERN: &str =
+    r"'s|'t|'re|'ve|'m|'ll|'d| ?\p{L}+| ?\p{N}+| ?[^\s\p{L}\p{N}]+|\s+(?!\S)|\s+";
 
 const NONE: u32 = u32::MAX;
 
@@ -42,7 +43,11 @@ impl PairMap {
     fn new(pairs: &[(u32, u32)]) -> Self {
         let capacity = (pairs.len() * 4).next_power_of_two().max(16);
         let shift = 64 - capacity.trailing_zeros();
-        let mut map = Self { slots: vec![u64::MAX; capacity], mask: capacity - 1, shift };
+        let mut map = Self {
+            slots: vec![u64::MAX; capacity],
+            mask: capacity - 1,
+            shift,
+        };
         for (rank, (a, b)) in pairs.iter().enumerate() {
             let key = (a << 16) | b;
             let mut slot = map.hash(key);
@@ -79,7 +84,10 @@ impl PairMap {
 
     /// (left, right, effective rank) of every distinct pair.
     fn entries(&self) -> impl Iterator<Item = (u32, u32, u32)> + '_ {
-        self.slots.iter().filter(|e| **e != u64::MAX).map(|e| ((e >> 48) as u32, ((e >> 32) & 0xFFFF) as u32, *e as u32))
+        self.slots
+            .iter()
+            .filter(|e| **e != u64::MAX)
+            .map(|e| ((e >> 48) as u32, ((e >> 32) & 0xFFFF) as u32, *e as u32))
     }
 }
 
@@ -116,7 +124,9 @@ impl FastBpe {
     pub(super) fn new(bpe: &Tokenizer) -> Option<Self> {
         let json: Value = serde_json::from_str(&bpe.to_string(false).ok()?).ok()?;
         let null_or = |v: &Value, f: fn(&Value) -> bool| v.is_null() || f(v);
-        if !json["normalizer"].is_null() || !json["added_tokens"].as_array().is_none_or(|a| a.is_empty()) {
+        if !json["normalizer"].is_null()
+            || !json["added_tokens"].as_array().is_none_or(|a| a.is_empty())
+        {
             return None;
         }
         let pre = &json["pre_tokenizer"];
@@ -124,7 +134,9 @@ impl FastBpe {
             return None;
         }
         let add_prefix_space = pre["add_prefix_space"].as_bool()?;
-        if !null_or(&json["post_processor"], |p| p["type"] == "ByteLevel") || json["decoder"]["type"] != "ByteLevel" {
+        if !null_or(&json["post_processor"], |p| p["type"] == "ByteLevel")
+            || json["decoder"]["type"] != "ByteLevel"
+        {
             return None;
         }
         let model = &json["model"];
@@ -161,7 +173,9 @@ impl FastBpe {
         let mut merges = Vec::new();
         for merge in model["merges"].as_array()? {
             let (a, b) = match merge {
-                Value::Array(parts) if parts.len() == 2 => (parts[0].as_str()?.to_owned(), parts[1].as_str()?.to_owned()),
+                Value::Array(parts) if parts.len() == 2 => {
+                    (parts[0].as_str()?.to_owned(), parts[1].as_str()?.to_owned())
+                }
                 Value::String(text) => {
                     let (a, b) = text.split_once(' ')?;
                     (a.to_owned(), b.to_owned())
@@ -169,7 +183,11 @@ impl FastBpe {
                 _ => return None,
             };
             let new = vocab.get(&format!("{a}{b}"))?.as_u64()? as u32;
-            merges.push((vocab.get(&a)?.as_u64()? as u32, vocab.get(&b)?.as_u64()? as u32, new));
+            merges.push((
+                vocab.get(&a)?.as_u64()? as u32,
+                vocab.get(&b)?.as_u64()? as u32,
+                new,
+            ));
         }
         // Ranks must be monotone along merge chains for the bucket queue to equal the heap.
         let mut made_at = vec![NONE; size];
@@ -187,7 +205,15 @@ impl FastBpe {
         let pair_list: Vec<(u32, u32)> = merges.iter().map(|(a, b, _)| (*a, *b)).collect();
         let pairs = PairMap::new(&pair_list);
         let two_byte = two_byte_tokens(&pairs, &merges, &byte_ids, size);
-        Some(Self { regex: SysRegex::new(BYTE_LEVEL_PATTERN).ok()?, add_prefix_space, byte_ids, pairs, merges, pieces, two_byte })
+        Some(Self {
+            regex: SysRegex::new(BYTE_LEVEL_PATTERN).ok()?,
+            add_prefix_space,
+            byte_ids,
+            pairs,
+            merges,
+            pieces,
+            two_byte,
+        })
     }
 
     /// Ids of `text` (the FAST code point string).
@@ -280,7 +306,8 @@ impl FastBpe {
         s.prev.clear();
         s.prev.extend((0..n as u32).map(|i| i.wrapping_sub(1)));
         s.next.clear();
-        s.next.extend((1..=n as u32).map(|i| if i as usize == n { NONE } else { i }));
+        s.next
+            .extend((1..=n as u32).map(|i| if i as usize == n { NONE } else { i }));
         s.head.clear();
         s.head.resize(self.merges.len(), NONE);
         s.entry_pos.clear();
@@ -368,7 +395,12 @@ impl FastBpe {
 /// happens in `merge_all` before anything else touches x or y when no merge has x on the right or y
 /// on the left with a rank below r (x's only right neighbour is y and y's only left neighbour is x,
 /// so nothing else can take them first). The result is then the same, with half the symbols.
-fn two_byte_tokens(pairs: &PairMap, merges: &[(u32, u32, u32)], byte_ids: &[u32; 256], size: usize) -> Vec<u32> {
+fn two_byte_tokens(
+    pairs: &PairMap,
+    merges: &[(u32, u32, u32)],
+    byte_ids: &[u32; 256],
+    size: usize,
+) -> Vec<u32> {
     let mut lowest_as_right = vec![NONE; size];
     let mut lowest_as_left = vec![NONE; size];
     for (left, right, rank) in pairs.entries() {
@@ -377,13 +409,22 @@ fn two_byte_tokens(pairs: &PairMap, merges: &[(u32, u32, u32)], byte_ids: &[u32;
     }
     (0x80u32..0x800)
         .map(|cp| {
-            let (x, y) = (byte_ids[(0xC0 | (cp >> 6)) as usize], byte_ids[(0x80 | (cp & 0x3F)) as usize]);
+            let (x, y) = (
+                byte_ids[(0xC0 | (cp >> 6)) as usize],
+                byte_ids[(0x80 | (cp & 0x3F)) as usize],
+            );
             if x == NONE || y == NONE {
                 return NONE;
             }
             let rank = pairs.rank(x, y);
-            let safe = rank != NONE && lowest_as_right[x as usize] > rank && lowest_as_left[y as usize] > rank;
-            if safe { merges[rank as usize].2 } else { NONE }
+            let safe = rank != NONE
+                && lowest_as_right[x as usize] > rank
+                && lowest_as_left[y as usize] > rank;
+            if safe {
+                merges[rank as usize].2
+            } else {
+                NONE
+            }
         })
         .collect()
 }
@@ -397,7 +438,9 @@ mod tests {
         // Every char the shortcut accepts is matched by ` ?\p{L}+` on its own, so a string of them
         // is a single regex piece.
         let re = SysRegex::new(BYTE_LEVEL_PATTERN).unwrap();
-        let text: String = ('\u{c0}'..='\u{24f}').filter(|c| *c != '\u{d7}' && *c != '\u{f7}').collect();
+        let text: String = ('\u{c0}'..='\u{24f}')
+            .filter(|c| *c != '\u{d7}' && *c != '\u{f7}')
+            .collect();
         let pieces: Vec<(usize, usize)> = re.find_iter(&text).collect();
         assert_eq!(pieces, vec![(0, text.len())]);
         for excluded in ['\u{d7}', '\u{f7}'] {

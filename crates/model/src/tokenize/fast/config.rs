@@ -54,11 +54,13 @@ impl FastConfig {
 
     /// Parses an already read JSON object; `path` only names the file in errors.
     pub fn from_value(value: &Value, path: &Path, policy: ConfigPolicy) -> Result<Self> {
-        let invalid = |field: &'static str, expected: &'static str, found: &Value| TokenizeError::InvalidField {
-            path: path.to_path_buf(),
-            field,
-            expected,
-            found: found.to_string(),
+        let invalid = |field: &'static str, expected: &'static str, found: &Value| {
+            TokenizeError::InvalidField {
+                path: path.to_path_buf(),
+                field,
+                expected,
+                found: found.to_string(),
+            }
         };
         if !value.is_object() {
             return Err(invalid("(root)", "a JSON object", value));
@@ -67,7 +69,10 @@ impl FastConfig {
         let mut field = |name: &'static str, required: bool| -> Result<Option<&Value>> {
             match value.get(name) {
                 Some(Value::Null) | None if required && policy == ConfigPolicy::Strict => {
-                    Err(TokenizeError::MissingField { path: path.to_path_buf(), field: name })
+                    Err(TokenizeError::MissingField {
+                        path: path.to_path_buf(),
+                        field: name,
+                    })
                 }
                 Some(Value::Null) | None => {
                     if required || name == "vocab_size" {
@@ -79,7 +84,10 @@ impl FastConfig {
             }
         };
         let scale = match field("scale", true)? {
-            Some(v) => v.as_f64().filter(|s| s.is_finite() && *s > 0.0).ok_or_else(|| invalid("scale", "a positive number", v))?,
+            Some(v) => v
+                .as_f64()
+                .filter(|s| s.is_finite() && *s > 0.0)
+                .ok_or_else(|| invalid("scale", "a positive number", v))?,
             None => 10.0,
         };
         let min_token = match field("min_token", true)? {
@@ -87,7 +95,10 @@ impl FastConfig {
             None => 0,
         };
         let vocab_size = match field("vocab_size", false)? {
-            Some(v) => v.as_u64().ok_or_else(|| invalid("vocab_size", "a non-negative integer", v))? as usize,
+            Some(v) => v
+                .as_u64()
+                .ok_or_else(|| invalid("vocab_size", "a non-negative integer", v))?
+                as usize,
             None => 1024,
         };
         let size = |name: &'static str| -> Result<Option<usize>> {
@@ -130,7 +141,11 @@ impl FastConfig {
 
 /// An integer given as `-354` or `-354.0`.
 fn integer(v: &Value) -> Option<i64> {
-    v.as_i64().or_else(|| v.as_f64().filter(|f| f.fract() == 0.0 && f.abs() < 9.0e15).map(|f| f as i64))
+    v.as_i64().or_else(|| {
+        v.as_f64()
+            .filter(|f| f.fract() == 0.0 && f.abs() < 9.0e15)
+            .map(|f| f as i64)
+    })
 }
 
 #[cfg(test)]
@@ -138,20 +153,42 @@ mod tests {
     use super::*;
 
     fn parse(text: &str, policy: ConfigPolicy) -> Result<FastConfig> {
-        FastConfig::from_value(&serde_json::from_str(text).unwrap(), Path::new("processor_config.json"), policy)
+        FastConfig::from_value(
+            &serde_json::from_str(text).unwrap(),
+            Path::new("processor_config.json"),
+            policy,
+        )
     }
 
     #[test]
     fn official_file() {
         let c = parse(r#"{"action_dim": null, "min_token": -354, "scale": 10, "time_horizon": null, "vocab_size": 2048}"#, ConfigPolicy::Strict).unwrap();
-        assert_eq!((c.scale, c.min_token, c.vocab_size, c.time_horizon, c.action_dim), (10.0, -354, 2048, None, None));
+        assert_eq!(
+            (
+                c.scale,
+                c.min_token,
+                c.vocab_size,
+                c.time_horizon,
+                c.action_dim
+            ),
+            (10.0, -354, 2048, None, None)
+        );
         assert!(c.defaulted.is_empty());
     }
 
     #[test]
     fn missing_keys() {
         let err = parse(r#"{"scale": 10}"#, ConfigPolicy::Strict).unwrap_err();
-        assert!(matches!(err, TokenizeError::MissingField { field: "min_token", .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                TokenizeError::MissingField {
+                    field: "min_token",
+                    ..
+                }
+            ),
+            "{err}"
+        );
         let c = parse(r#"{}"#, ConfigPolicy::OfficialDefaults).unwrap();
         assert_eq!((c.scale, c.min_token, c.vocab_size), (10.0, 0, 1024));
         assert_eq!(c.defaulted, vec!["scale", "min_token", "vocab_size"]);
@@ -159,8 +196,20 @@ mod tests {
 
     #[test]
     fn wrong_types() {
-        for text in [r#"{"scale": "10", "min_token": 0}"#, r#"{"scale": 10, "min_token": 0.5}"#, r#"[1]"#, r#"{"scale": -1, "min_token": 0}"#, r#"{"scale": 10, "min_token": 0, "time_horizon": 0}"#] {
-            assert!(matches!(parse(text, ConfigPolicy::OfficialDefaults), Err(TokenizeError::InvalidField { .. })), "{text}");
+        for text in [
+            r#"{"scale": "10", "min_token": 0}"#,
+            r#"{"scale": 10, "min_token": 0.5}"#,
+            r#"[1]"#,
+            r#"{"scale": -1, "min_token": 0}"#,
+            r#"{"scale": 10, "min_token": 0, "time_horizon": 0}"#,
+        ] {
+            assert!(
+                matches!(
+                    parse(text, ConfigPolicy::OfficialDefaults),
+                    Err(TokenizeError::InvalidField { .. })
+                ),
+                "{text}"
+            );
         }
     }
 }

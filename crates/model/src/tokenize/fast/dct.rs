@@ -22,7 +22,11 @@ impl DctPlan {
         let period = 4 * horizon as u64;
         let mut matrix = vec![0.0; horizon * horizon];
         for k in 0..horizon {
-            let scale = if k == 0 { (1.0 / t).sqrt() } else { (2.0 / t).sqrt() };
+            let scale = if k == 0 {
+                (1.0 / t).sqrt()
+            } else {
+                (2.0 / t).sqrt()
+            };
             for n in 0..horizon {
                 let m = (k as u64 * (2 * n as u64 + 1)) % period;
                 matrix[k * horizon + n] = scale * (PI * m as f64 / (2.0 * t)).cos();
@@ -47,7 +51,10 @@ impl DctPlan {
         let mut sums = vec![0.0; half * dim];
         let mut diffs = vec![0.0; half * dim];
         for n in 0..half {
-            let (lo, hi) = (&x[n * dim..(n + 1) * dim], &x[(t - 1 - n) * dim..(t - n) * dim]);
+            let (lo, hi) = (
+                &x[n * dim..(n + 1) * dim],
+                &x[(t - 1 - n) * dim..(t - n) * dim],
+            );
             for d in 0..dim {
                 sums[n * dim + d] = lo[d] + hi[d];
                 diffs[n * dim + d] = lo[d] - hi[d];
@@ -132,7 +139,9 @@ mod tests {
     fn inverse_undoes_forward() {
         for t in [1, 2, 7, 10, 50] {
             let plan = DctPlan::new(t);
-            let x: Vec<f64> = (0..t * 3).map(|i| ((i * 37 % 101) as f64 - 50.0) / 17.0).collect();
+            let x: Vec<f64> = (0..t * 3)
+                .map(|i| ((i * 37 % 101) as f64 - 50.0) / 17.0)
+                .collect();
             let (mut y, mut back) = (vec![0.0; x.len()], vec![0.0; x.len()]);
             plan.forward(&x, 3, &mut y);
             plan.inverse(&y, 3, &mut back);
@@ -146,7 +155,9 @@ mod tests {
     fn folded_products_equal_the_plain_sums() {
         for t in [3, 10, 11, 50] {
             let plan = DctPlan::new(t);
-            let x: Vec<f64> = (0..t * 2).map(|i| ((i * 53 % 97) as f64 - 48.0) / 13.0).collect();
+            let x: Vec<f64> = (0..t * 2)
+                .map(|i| ((i * 53 % 97) as f64 - 48.0) / 13.0)
+                .collect();
             let mut y = vec![0.0; x.len()];
             plan.forward(&x, 2, &mut y);
             for k in 0..t {

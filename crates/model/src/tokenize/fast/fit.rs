@@ -17,7 +17,10 @@ use tokenizers::pre_tokenizers::byte_level::ByteLevel;
 use tokenizers::Tokenizer;
 
 use super::super::error::{Result, TokenizeError};
-use super::{check_shape, round_half_even, DctPlan, FastConfig, FastTokenizer, MAX_CODE_POINT, PROCESSOR_CONFIG};
+use super::{
+    check_shape, round_half_even, DctPlan, FastConfig, FastTokenizer, MAX_CODE_POINT,
+    PROCESSOR_CONFIG,
+};
 
 /// Settings of [`fit`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -30,7 +33,10 @@ pub struct FitOptions {
 
 impl Default for FitOptions {
     fn default() -> Self {
-        Self { scale: 10.0, vocab_size: 1024 }
+        Self {
+            scale: 10.0,
+            vocab_size: 1024,
+        }
     }
 }
 
@@ -48,12 +54,18 @@ pub struct FitReport {
 }
 
 /// Trains a FAST tokenizer on row-major chunks given as (values, horizon, dim).
-pub fn fit(chunks: &[(&[f64], usize, usize)], options: FitOptions) -> Result<(FastTokenizer, FitReport)> {
+pub fn fit(
+    chunks: &[(&[f64], usize, usize)],
+    options: FitOptions,
+) -> Result<(FastTokenizer, FitReport)> {
     if chunks.is_empty() {
         return Err(TokenizeError::Invalid("FAST fit: no action chunks".into()));
     }
     if !(options.scale.is_finite() && options.scale > 0.0) {
-        return Err(TokenizeError::Invalid(format!("FAST fit: scale {} must be a positive number", options.scale)));
+        return Err(TokenizeError::Invalid(format!(
+            "FAST fit: scale {} must be a positive number",
+            options.scale
+        )));
     }
     // 1. DCT of every chunk, rounded after scaling (frequency-major).
     let mut quantized = Vec::with_capacity(chunks.len());
@@ -61,24 +73,40 @@ pub fn fit(chunks: &[(&[f64], usize, usize)], options: FitOptions) -> Result<(Fa
     for (values, horizon, dim) in chunks {
         check_shape("actions", values.len(), *horizon, *dim)?;
         if let Some((index, value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(TokenizeError::NonFinite { what: "actions", index, value: *value });
+            return Err(TokenizeError::NonFinite {
+                what: "actions",
+                index,
+                value: *value,
+            });
         }
         if !plans.iter().any(|p| p.horizon() == *horizon) {
             plans.push(DctPlan::new(*horizon));
         }
-        let plan = plans.iter().find(|p| p.horizon() == *horizon).ok_or_else(|| TokenizeError::Invalid("no plan".into()))?;
+        let plan = plans
+            .iter()
+            .find(|p| p.horizon() == *horizon)
+            .ok_or_else(|| TokenizeError::Invalid("no plan".into()))?;
         let mut coeff = vec![0.0; values.len()];
         plan.forward(values, *dim, &mut coeff);
-        coeff.iter_mut().for_each(|c| *c = round_half_even(*c * options.scale));
+        coeff
+            .iter_mut()
+            .for_each(|c| *c = round_half_even(*c * options.scale));
         quantized.push((coeff, *dim));
     }
     // 2. Range of the alphabet.
     let all = quantized.iter().flat_map(|(q, _)| q.iter().copied());
-    let (lo, hi) = all.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    let (lo, hi) = all.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    });
     let (min_token, max_token) = (lo as i64, hi as i64);
     let range = max_token - min_token;
     if range > options.vocab_size as i64 || range as f64 > MAX_CODE_POINT {
-        return Err(TokenizeError::VocabTooSmall { vocab_size: options.vocab_size, range, min_token, max_token });
+        return Err(TokenizeError::VocabTooSmall {
+            vocab_size: options.vocab_size,
+            range,
+            min_token,
+            max_token,
+        });
     }
     let warning = (range + 100 > options.vocab_size as i64).then(|| {
         format!(
@@ -118,7 +146,8 @@ pub fn fit(chunks: &[(&[f64], usize, usize)], options: FitOptions) -> Result<(Fa
         .max_token_length(Some(10_000))
         .build();
     let mut trainer = TrainerWrapper::BpeTrainer(trainer);
-    bpe.train(&mut trainer, texts.iter()).map_err(|e| TokenizeError::tokenizer("FAST fit", e))?;
+    bpe.train(&mut trainer, texts.iter())
+        .map_err(|e| TokenizeError::tokenizer("FAST fit", e))?;
     let config = FastConfig {
         scale: options.scale,
         min_token,
@@ -127,7 +156,12 @@ pub fn fit(chunks: &[(&[f64], usize, usize)], options: FitOptions) -> Result<(Fa
         action_dim: None,
         defaulted: Vec::new(),
     };
-    let report = FitReport { min_token, max_token, chunks: chunks.len(), warning };
+    let report = FitReport {
+        min_token,
+        max_token,
+        chunks: chunks.len(),
+        warning,
+    };
     Ok((FastTokenizer::new(bpe, config, false), report))
 }
 
@@ -137,15 +171,25 @@ impl FastTokenizer {
     pub fn save(&self, dir: impl AsRef<Path>) -> Result<()> {
         let dir = dir.as_ref();
         std::fs::create_dir_all(dir).map_err(|e| TokenizeError::io(dir, e))?;
-        let tokenizer_json = self.bpe.to_string(true).map_err(|e| TokenizeError::tokenizer("FAST save", e))?;
+        let tokenizer_json = self
+            .bpe
+            .to_string(true)
+            .map_err(|e| TokenizeError::tokenizer("FAST save", e))?;
         let tokenizer_config = serde_json::json!({
             "clean_up_tokenization_spaces": self.clean_up_spaces,
             "tokenizer_class": "PreTrainedTokenizerFast",
         });
-        let pretty = |v: &serde_json::Value| serde_json::to_string_pretty(v).unwrap_or_default() + "\n";
+        let pretty =
+            |v: &serde_json::Value| serde_json::to_string_pretty(v).unwrap_or_default() + "\n";
         write_atomic(&dir.join("tokenizer.json"), tokenizer_json.as_bytes())?;
-        write_atomic(&dir.join("tokenizer_config.json"), pretty(&tokenizer_config).as_bytes())?;
-        write_atomic(&dir.join(PROCESSOR_CONFIG), pretty(&self.config.to_json()).as_bytes())?;
+        write_atomic(
+            &dir.join("tokenizer_config.json"),
+            pretty(&tokenizer_config).as_bytes(),
+        )?;
+        write_atomic(
+            &dir.join(PROCESSOR_CONFIG),
+            pretty(&self.config.to_json()).as_bytes(),
+        )?;
         Ok(())
     }
 }

@@ -70,7 +70,9 @@ impl std::str::FromStr for DecodeMode {
             "official" => Ok(Self::Official),
             "relaxed" => Ok(Self::Relaxed),
             "strict" => Ok(Self::Strict),
-            other => Err(TokenizeError::Invalid(format!("decode mode `{other}`, expected official, relaxed or strict"))),
+            other => Err(TokenizeError::Invalid(format!(
+                "decode mode `{other}`, expected official, relaxed or strict"
+            ))),
         }
     }
 }
@@ -144,12 +146,18 @@ impl FastTokenizer {
         let dir = dir.as_ref();
         let config_path = dir.join(PROCESSOR_CONFIG);
         if !config_path.is_file() {
-            return Err(TokenizeError::io(config_path, std::io::ErrorKind::NotFound.into()));
+            return Err(TokenizeError::io(
+                config_path,
+                std::io::ErrorKind::NotFound.into(),
+            ));
         }
         let config = FastConfig::from_file(&config_path, policy)?;
         let tokenizer_path = dir.join("tokenizer.json");
         if !tokenizer_path.is_file() {
-            return Err(TokenizeError::io(tokenizer_path, std::io::ErrorKind::NotFound.into()));
+            return Err(TokenizeError::io(
+                tokenizer_path,
+                std::io::ErrorKind::NotFound.into(),
+            ));
         }
         let bpe = Tokenizer::from_file(&tokenizer_path)
             .map_err(|e| TokenizeError::tokenizer(tokenizer_path.display().to_string(), e))?;
@@ -167,9 +175,19 @@ impl FastTokenizer {
 
     /// Assembles a tokenizer from its parts.
     pub fn new(bpe: Tokenizer, config: FastConfig, clean_up_spaces: bool) -> Self {
-        let byte_level_decoder = matches!(bpe.get_decoder(), Some(tokenizers::decoders::DecoderWrapper::ByteLevel(_)));
+        let byte_level_decoder = matches!(
+            bpe.get_decoder(),
+            Some(tokenizers::decoders::DecoderWrapper::ByteLevel(_))
+        );
         let fast_bpe = bpe::FastBpe::new(&bpe);
-        Self { bpe, fast_bpe, config, clean_up_spaces, byte_level_decoder, plans: Mutex::new(Vec::new()) }
+        Self {
+            bpe,
+            fast_bpe,
+            config,
+            clean_up_spaces,
+            byte_level_decoder,
+            plans: Mutex::new(Vec::new()),
+        }
     }
 
     /// The quantization settings.
@@ -189,7 +207,10 @@ impl FastTokenizer {
 
     /// The DCT plan for `horizon` steps, built once and cached.
     pub fn plan(&self, horizon: usize) -> Arc<DctPlan> {
-        let mut plans = self.plans.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        let mut plans = self
+            .plans
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
         if let Some(plan) = plans.iter().find(|p| p.horizon() == horizon) {
             return Arc::clone(plan);
         }
@@ -199,10 +220,19 @@ impl FastTokenizer {
     }
 
     /// `DCT(actions) × scale` before rounding, row-major (frequency, dim).
-    pub fn scaled_coefficients(&self, actions: &[f64], horizon: usize, dim: usize) -> Result<Vec<f64>> {
+    pub fn scaled_coefficients(
+        &self,
+        actions: &[f64],
+        horizon: usize,
+        dim: usize,
+    ) -> Result<Vec<f64>> {
         check_shape("actions", actions.len(), horizon, dim)?;
         if let Some((index, value)) = actions.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(TokenizeError::NonFinite { what: "actions", index, value: *value });
+            return Err(TokenizeError::NonFinite {
+                what: "actions",
+                index,
+                value: *value,
+            });
         }
         let mut coeff = vec![0.0; actions.len()];
         self.plan(horizon).forward(actions, dim, &mut coeff);
@@ -281,8 +311,14 @@ impl FastTokenizer {
             return self.encode_text_via_tokenizers(&self.quantized_string(quantized, dim)?);
         };
         let code_points = self.code_points(quantized, dim)?;
-        let letters = code_points.iter().all(|cp| bpe::FastBpe::is_shortcut_letter(*cp));
-        let text = if letters { String::new() } else { self.quantized_string(quantized, dim)? };
+        let letters = code_points
+            .iter()
+            .all(|cp| bpe::FastBpe::is_shortcut_letter(*cp));
+        let text = if letters {
+            String::new()
+        } else {
+            self.quantized_string(quantized, dim)?
+        };
         Ok(SCRATCH.with(|cell| {
             let mut out = Vec::with_capacity(code_points.len() / 4);
             let mut spare = bpe::Scratch::default();
@@ -308,13 +344,18 @@ impl FastTokenizer {
 
     /// Ids of a FAST code point string through the full `tokenizers` pipeline (the reference path).
     pub fn encode_text_via_tokenizers(&self, text: &str) -> Result<Vec<u32>> {
-        let encoding = self.bpe.encode_fast(text, true).map_err(|e| TokenizeError::tokenizer("FAST encode", e))?;
+        let encoding = self
+            .bpe
+            .encode_fast(text, true)
+            .map_err(|e| TokenizeError::tokenizer("FAST encode", e))?;
         Ok(encoding.get_ids().to_vec())
     }
 
     /// Decoded text of ids through the full `tokenizers` pipeline (the reference path).
     pub fn decode_text_via_tokenizers(&self, ids: &[u32]) -> Result<String> {
-        self.bpe.decode(ids, false).map_err(|e| TokenizeError::tokenizer("FAST decode", e))
+        self.bpe
+            .decode(ids, false)
+            .map_err(|e| TokenizeError::tokenizer("FAST decode", e))
     }
 
     /// FAST ids of a chunk given as f32 values (converted exactly to f64 first).
@@ -332,13 +373,26 @@ impl FastTokenizer {
             }),
             None => self.decode_text_via_tokenizers(ids)?,
         };
-        let text = if self.clean_up_spaces { clean_up_tokenization(&text) } else { text };
+        let text = if self.clean_up_spaces {
+            clean_up_tokenization(&text)
+        } else {
+            text
+        };
         let min_token = self.config.min_token;
-        Ok(text.chars().map(|c| i64::from(u32::from(c)) + min_token).collect())
+        Ok(text
+            .chars()
+            .map(|c| i64::from(u32::from(c)) + min_token)
+            .collect())
     }
 
     /// Decodes one token list into a (horizon, dim) chunk.
-    pub fn decode(&self, ids: &[u32], horizon: usize, dim: usize, mode: DecodeMode) -> Result<Decoded> {
+    pub fn decode(
+        &self,
+        ids: &[u32],
+        horizon: usize,
+        dim: usize,
+        mode: DecodeMode,
+    ) -> Result<Decoded> {
         let expected = decode_shape(horizon, dim)?;
         if mode == DecodeMode::Strict {
             self.check_strict(ids)?;
@@ -348,11 +402,18 @@ impl FastTokenizer {
         if coeff.len() != expected {
             match mode {
                 DecodeMode::Strict => {
-                    return Err(TokenizeError::CoefficientCount { found: coeff.len(), horizon, dim })
+                    return Err(TokenizeError::CoefficientCount {
+                        found: coeff.len(),
+                        horizon,
+                        dim,
+                    })
                 }
                 DecodeMode::Official => {
                     let reason = if coeff.len() % dim != 0 {
-                        format!("cannot reshape {} coefficients into rows of {dim}", coeff.len())
+                        format!(
+                            "cannot reshape {} coefficients into rows of {dim}",
+                            coeff.len()
+                        )
                     } else {
                         format!("decoded DCT coefficients have shape ({}, {dim}), expected ({horizon}, {dim})", coeff.len() / dim)
                     };
@@ -360,34 +421,62 @@ impl FastTokenizer {
                 }
                 DecodeMode::Relaxed => {
                     note = Some(if coeff.len() < expected {
-                        DecodeNote::Padded { found: coeff.len(), expected }
+                        DecodeNote::Padded {
+                            found: coeff.len(),
+                            expected,
+                        }
                     } else {
-                        DecodeNote::Truncated { found: coeff.len(), expected }
+                        DecodeNote::Truncated {
+                            found: coeff.len(),
+                            expected,
+                        }
                     });
                     coeff.resize(expected, 0);
                 }
             }
         }
-        let scaled: Vec<f64> = coeff.iter().map(|c| *c as f64 / self.config.scale).collect();
+        let scaled: Vec<f64> = coeff
+            .iter()
+            .map(|c| *c as f64 / self.config.scale)
+            .collect();
         let mut actions = vec![0.0; expected];
         self.plan(horizon).inverse(&scaled, dim, &mut actions);
-        Ok(Decoded { actions, horizon, dim, note })
+        Ok(Decoded {
+            actions,
+            horizon,
+            dim,
+            note,
+        })
     }
 
     /// Decodes ids that may be negative (as parsed from JSON): a negative id gives the zero
     /// fallback in the official and relaxed modes (the reference fails converting it) and an error
     /// in strict mode.
-    pub fn decode_signed(&self, ids: &[i64], horizon: usize, dim: usize, mode: DecodeMode) -> Result<Decoded> {
+    pub fn decode_signed(
+        &self,
+        ids: &[i64],
+        horizon: usize,
+        dim: usize,
+        mode: DecodeMode,
+    ) -> Result<Decoded> {
         let mut unsigned = Vec::with_capacity(ids.len());
         for (position, id) in ids.iter().enumerate() {
             match u32::try_from(*id) {
                 Ok(id) => unsigned.push(id),
                 Err(_) if mode == DecodeMode::Strict => {
-                    return Err(TokenizeError::TokenOutOfVocab { position, id: *id, vocab_size: self.vocab_size() })
+                    return Err(TokenizeError::TokenOutOfVocab {
+                        position,
+                        id: *id,
+                        vocab_size: self.vocab_size(),
+                    })
                 }
                 Err(_) => {
                     decode_shape(horizon, dim)?;
-                    return Ok(self.zeros(horizon, dim, format!("token id {id} at position {position} is not a valid id")));
+                    return Ok(self.zeros(
+                        horizon,
+                        dim,
+                        format!("token id {id} at position {position} is not a valid id"),
+                    ));
                 }
             }
         }
@@ -395,7 +484,12 @@ impl FastTokenizer {
     }
 
     fn zeros(&self, horizon: usize, dim: usize, reason: String) -> Decoded {
-        Decoded { actions: vec![0.0; horizon * dim], horizon, dim, note: Some(DecodeNote::Zeros(reason)) }
+        Decoded {
+            actions: vec![0.0; horizon * dim],
+            horizon,
+            dim,
+            note: Some(DecodeNote::Zeros(reason)),
+        }
     }
 
     /// Strict checks done before decoding: non-empty, every id in the vocabulary, and the pieces'
@@ -408,7 +502,11 @@ impl FastTokenizer {
         let mut bytes = Vec::with_capacity(ids.len() * 4);
         for (position, id) in ids.iter().enumerate() {
             let Some(piece) = self.bpe.id_to_token(*id) else {
-                return Err(TokenizeError::TokenOutOfVocab { position, id: i64::from(*id), vocab_size });
+                return Err(TokenizeError::TokenOutOfVocab {
+                    position,
+                    id: i64::from(*id),
+                    vocab_size,
+                });
             };
             if self.byte_level_decoder {
                 byte_level_bytes(&piece, &mut bytes);
@@ -416,12 +514,17 @@ impl FastTokenizer {
         }
         if self.byte_level_decoder {
             if let Err(e) = std::str::from_utf8(&bytes) {
-                return Err(TokenizeError::InvalidUtf8 { offset: e.valid_up_to() });
+                return Err(TokenizeError::InvalidUtf8 {
+                    offset: e.valid_up_to(),
+                });
             }
         } else {
             // Without a ByteLevel decoder the pieces are text already; a replacement character
             // is the only trace of invalid bytes.
-            let text = self.bpe.decode(ids, false).map_err(|e| TokenizeError::tokenizer("FAST decode", e))?;
+            let text = self
+                .bpe
+                .decode(ids, false)
+                .map_err(|e| TokenizeError::tokenizer("FAST decode", e))?;
             if let Some(offset) = text.find('\u{FFFD}') {
                 return Err(TokenizeError::InvalidUtf8 { offset });
             }
@@ -472,7 +575,8 @@ fn byte_to_char_table() -> [char; 256] {
     let mut table = ['\0'; 256];
     let mut next = 256u32;
     for b in 0..=255u8 {
-        let printable = (b'!'..=b'~').contains(&b) || (0xA1..=0xAC).contains(&b) || (0xAE..=0xFF).contains(&b);
+        let printable =
+            (b'!'..=b'~').contains(&b) || (0xA1..=0xAC).contains(&b) || (0xAE..=0xFF).contains(&b);
         let cp = if printable {
             u32::from(b)
         } else {
@@ -487,8 +591,15 @@ fn byte_to_char_table() -> [char; 256] {
 /// The bytes the ByteLevel decoder makes of one piece: its chars mapped back through the GPT-2
 /// table, or (when any char is outside it) the piece's own UTF-8, as `tokenizers` does.
 fn byte_level_bytes(piece: &str, out: &mut Vec<u8>) {
-    static TABLE: std::sync::OnceLock<std::collections::HashMap<char, u8>> = std::sync::OnceLock::new();
-    let table = TABLE.get_or_init(|| byte_to_char_table().iter().enumerate().map(|(b, c)| (*c, b as u8)).collect());
+    static TABLE: std::sync::OnceLock<std::collections::HashMap<char, u8>> =
+        std::sync::OnceLock::new();
+    let table = TABLE.get_or_init(|| {
+        byte_to_char_table()
+            .iter()
+            .enumerate()
+            .map(|(b, c)| (*c, b as u8))
+            .collect()
+    });
     let start = out.len();
     for c in piece.chars() {
         match table.get(&c) {
@@ -508,7 +619,21 @@ mod tests {
 
     #[test]
     fn round_half_even_equals_the_std_rounding() {
-        let mut values = vec![0.5, 1.5, 2.5, -0.5, -1.5, -2.5, 0.49999999999999994, -0.0, 0.0, 1e300, -1e17, 4503599627370495.5, 2.5000000000000004];
+        let mut values = vec![
+            0.5,
+            1.5,
+            2.5,
+            -0.5,
+            -1.5,
+            -2.5,
+            0.49999999999999994,
+            -0.0,
+            0.0,
+            1e300,
+            -1e17,
+            4503599627370495.5,
+            2.5000000000000004,
+        ];
         let mut state = 0x1234_5678_9abc_def0u64;
         for _ in 0..100_000 {
             state ^= state << 13;
@@ -521,7 +646,11 @@ mod tests {
             }
         }
         for v in values {
-            assert_eq!(round_half_even(v).to_bits(), v.round_ties_even().to_bits(), "{v:e}");
+            assert_eq!(
+                round_half_even(v).to_bits(),
+                v.round_ties_even().to_bits(),
+                "{v:e}"
+            );
         }
     }
 

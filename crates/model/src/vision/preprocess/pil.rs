@@ -138,10 +138,20 @@ pub fn bicubic_u8(
         (false, false) => src.to_vec(),
         (true, false) => horizontal(src, channels, in_h, in_w, out_w),
         (false, true) => vertical(src, channels, in_h, in_w, out_h),
-        (true, true) if vertical_first => {
-            horizontal(&vertical(src, channels, in_h, in_w, out_h), channels, out_h, in_w, out_w)
-        }
-        (true, true) => vertical(&horizontal(src, channels, in_h, in_w, out_w), channels, in_h, out_w, out_h),
+        (true, true) if vertical_first => horizontal(
+            &vertical(src, channels, in_h, in_w, out_h),
+            channels,
+            out_h,
+            in_w,
+            out_w,
+        ),
+        (true, true) => vertical(
+            &horizontal(src, channels, in_h, in_w, out_w),
+            channels,
+            in_h,
+            out_w,
+            out_h,
+        ),
     }
 }
 

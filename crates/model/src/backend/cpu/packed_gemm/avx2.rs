@@ -15,7 +15,16 @@ pub(super) const MR: usize = 6;
 /// `rows` rows of `NR` writable floats `ldc` apart. `1 ≤ rows ≤ MR`.
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-pub(super) unsafe fn tile(rows: usize, kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load_c: bool, prefetch: Prefetch) {
+pub(super) unsafe fn tile(
+    rows: usize,
+    kc: usize,
+    a: *const f32,
+    b: *const f32,
+    c: *mut f32,
+    ldc: usize,
+    load_c: bool,
+    prefetch: Prefetch,
+) {
     for col in (0..NR).step_by(16) {
         // The first sweep issues the prefetches.
         let prefetch = if col == 0 { prefetch } else { Prefetch::NONE };
@@ -35,7 +44,15 @@ pub(super) unsafe fn tile(rows: usize, kc: usize, a: *const f32, b: *const f32, 
 #[target_feature(enable = "avx2,fma")]
 #[inline]
 #[allow(clippy::too_many_arguments)]
-unsafe fn tile_rows<const ROWS: usize>(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load_c: bool, prefetch: Prefetch) {
+unsafe fn tile_rows<const ROWS: usize>(
+    kc: usize,
+    a: *const f32,
+    b: *const f32,
+    c: *mut f32,
+    ldc: usize,
+    load_c: bool,
+    prefetch: Prefetch,
+) {
     let mut acc = [[_mm256_setzero_ps(); 2]; ROWS];
     if load_c {
         for (i, row) in acc.iter_mut().enumerate() {

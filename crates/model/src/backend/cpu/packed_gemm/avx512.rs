@@ -19,7 +19,16 @@ const NV: usize = NR / 16;
 /// rows of `NR` writable floats `ldc` apart. `1 ≤ rows ≤ MR`.
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-pub(super) unsafe fn tile(rows: usize, kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load_c: bool, prefetch: Prefetch) {
+pub(super) unsafe fn tile(
+    rows: usize,
+    kc: usize,
+    a: *const f32,
+    b: *const f32,
+    c: *mut f32,
+    ldc: usize,
+    load_c: bool,
+    prefetch: Prefetch,
+) {
     // One instantiation per row count, so the tail block of M keeps its accumulators in registers.
     match rows {
         8 => tile_rows::<8>(kc, a, b, c, ldc, load_c, prefetch),
@@ -36,7 +45,15 @@ pub(super) unsafe fn tile(rows: usize, kc: usize, a: *const f32, b: *const f32, 
 #[target_feature(enable = "avx512f")]
 #[inline]
 #[allow(clippy::too_many_arguments)]
-unsafe fn tile_rows<const ROWS: usize>(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load_c: bool, prefetch: Prefetch) {
+unsafe fn tile_rows<const ROWS: usize>(
+    kc: usize,
+    a: *const f32,
+    b: *const f32,
+    c: *mut f32,
+    ldc: usize,
+    load_c: bool,
+    prefetch: Prefetch,
+) {
     let mut acc = [[_mm512_setzero_ps(); NV]; ROWS];
     if load_c {
         for (i, row) in acc.iter_mut().enumerate() {

@@ -66,7 +66,10 @@ pub(crate) enum Kernel {
 impl Kernel {
     /// The fastest kernel this CPU runs.
     pub(crate) fn detect() -> Kernel {
-        [Kernel::Avx512, Kernel::Avx2].into_iter().find(|k| k.is_available()).unwrap_or(Kernel::Scalar)
+        [Kernel::Avx512, Kernel::Avx2]
+            .into_iter()
+            .find(|k| k.is_available())
+            .unwrap_or(Kernel::Scalar)
     }
 
     /// Whether this CPU has the instructions the kernel needs.
@@ -75,7 +78,10 @@ impl Kernel {
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
             #[cfg(target_arch = "x86_64")]
-            Kernel::Avx2 => std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma"),
+            Kernel::Avx2 => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
             Kernel::Scalar => true,
             #[allow(unreachable_patterns)]
             _ => false,
@@ -99,16 +105,32 @@ impl Kernel {
     /// The kernel is available, and `c` addresses `rows` rows of `NR` writable floats `ldc` apart
     /// that nothing else touches during the call.
     #[allow(clippy::too_many_arguments)]
-    unsafe fn tile(self, rows: usize, kc: usize, a: &[f32], b: &[f32], c: *mut f32, ldc: usize, load_c: bool, prefetch: Prefetch) {
-        debug_assert!((1..=self.mr()).contains(&rows) && a.len() == rows * kc && b.len() == kc * NR);
+    unsafe fn tile(
+        self,
+        rows: usize,
+        kc: usize,
+        a: &[f32],
+        b: &[f32],
+        c: *mut f32,
+        ldc: usize,
+        load_c: bool,
+        prefetch: Prefetch,
+    ) {
+        debug_assert!(
+            (1..=self.mr()).contains(&rows) && a.len() == rows * kc && b.len() == kc * NR
+        );
         let _ = prefetch;
         match self {
             // SAFETY (both arms): availability and `c` are the caller's; the lengths of a and b
             // were just checked against what the kernel reads (prefetches never fault).
             #[cfg(target_arch = "x86_64")]
-            Kernel::Avx512 => unsafe { avx512::tile(rows, kc, a.as_ptr(), b.as_ptr(), c, ldc, load_c, prefetch) },
+            Kernel::Avx512 => unsafe {
+                avx512::tile(rows, kc, a.as_ptr(), b.as_ptr(), c, ldc, load_c, prefetch)
+            },
             #[cfg(target_arch = "x86_64")]
-            Kernel::Avx2 => unsafe { avx2::tile(rows, kc, a.as_ptr(), b.as_ptr(), c, ldc, load_c, prefetch) },
+            Kernel::Avx2 => unsafe {
+                avx2::tile(rows, kc, a.as_ptr(), b.as_ptr(), c, ldc, load_c, prefetch)
+            },
             // SAFETY: `c` is the caller's.
             _ => unsafe { scalar::tile(rows, kc, a, b, c, ldc, load_c) },
         }
@@ -126,7 +148,11 @@ struct Prefetch {
 }
 
 impl Prefetch {
-    const NONE: Prefetch = Prefetch { start: std::ptr::null(), lines: 0, per_step: 0 };
+    const NONE: Prefetch = Prefetch {
+        start: std::ptr::null(),
+        lines: 0,
+        per_step: 0,
+    };
 }
 
 /// One 64-byte cache line of f32, so the vector loads of a panel row never straddle two lines.
@@ -143,7 +169,10 @@ struct AlignedF32 {
 
 impl AlignedF32 {
     fn zeroed(len: usize) -> Self {
-        AlignedF32 { lines: vec![CacheLine([0.0; 16]); len.div_ceil(16)], len }
+        AlignedF32 {
+            lines: vec![CacheLine([0.0; 16]); len.div_ceil(16)],
+            len,
+        }
     }
     fn as_slice(&self) -> &[f32] {
         // SAFETY: `CacheLine` is repr(C) over [f32; 16] with no padding (size 64 = 16·4), so the
@@ -173,7 +202,13 @@ pub(crate) struct PackedWeight {
 
 impl std::fmt::Debug for PackedWeight {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "PackedWeight([{}, {}], {})", self.n, self.k, self.dtype())
+        write!(
+            f,
+            "PackedWeight([{}, {}], {})",
+            self.n,
+            self.k,
+            self.dtype()
+        )
     }
 }
 
@@ -182,13 +217,15 @@ fn pack_panels<T: Copy + Send + Sync>(w: &[T], n: usize, k: usize, dst: &mut [T]
     if k == 0 {
         return;
     }
-    dst.par_chunks_mut(k * NR).enumerate().for_each(|(p, panel)| {
-        for j in 0..NR.min(n - p * NR) {
-            for (kk, v) in w[(p * NR + j) * k..][..k].iter().enumerate() {
-                panel[kk * NR + j] = *v;
+    dst.par_chunks_mut(k * NR)
+        .enumerate()
+        .for_each(|(p, panel)| {
+            for j in 0..NR.min(n - p * NR) {
+                for (kk, v) in w[(p * NR + j) * k..][..k].iter().enumerate() {
+                    panel[kk * NR + j] = *v;
+                }
             }
-        }
-    });
+        });
 }
 
 /// The inverse of [`pack_panels`].
@@ -209,7 +246,9 @@ fn unpack_panels<T: Copy + Default + Send + Sync>(panels: &[T], n: usize, k: usi
 impl PackedWeight {
     fn check_len(len: usize, n: usize, k: usize) -> Result<()> {
         if n.checked_mul(k) != Some(len) {
-            return Err(Error::Shape(format!("cannot pack {len} weight values as [{n}, {k}]")));
+            return Err(Error::Shape(format!(
+                "cannot pack {len} weight values as [{n}, {k}]"
+            )));
         }
         Ok(())
     }
@@ -219,7 +258,11 @@ impl PackedWeight {
         Self::check_len(w.len(), n, k)?;
         let mut buf = AlignedF32::zeroed(n.div_ceil(NR) * NR * k);
         pack_panels(w, n, k, buf.as_mut_slice());
-        Ok(PackedWeight { n, k, panels: Panels::F32(buf) })
+        Ok(PackedWeight {
+            n,
+            k,
+            panels: Panels::F32(buf),
+        })
     }
 
     /// Packs a row-major bf16 W [n, k], kept in bf16.
@@ -227,7 +270,11 @@ impl PackedWeight {
         Self::check_len(w.len(), n, k)?;
         let mut buf = vec![bf16::ZERO; n.div_ceil(NR) * NR * k];
         pack_panels(w, n, k, &mut buf);
-        Ok(PackedWeight { n, k, panels: Panels::BF16(buf) })
+        Ok(PackedWeight {
+            n,
+            k,
+            panels: Panels::BF16(buf),
+        })
     }
 
     /// Output features N.
@@ -252,7 +299,10 @@ impl PackedWeight {
     pub(crate) fn to_f32_row_major(&self) -> Vec<f32> {
         match &self.panels {
             Panels::F32(buf) => unpack_panels(buf.as_slice(), self.n, self.k),
-            Panels::BF16(v) => unpack_panels(v, self.n, self.k).into_iter().map(bf16::to_f32).collect(),
+            Panels::BF16(v) => unpack_panels(v, self.n, self.k)
+                .into_iter()
+                .map(bf16::to_f32)
+                .collect(),
         }
     }
 
@@ -268,8 +318,14 @@ impl PackedWeight {
     pub(crate) fn row_into(&self, row: usize, out: &mut [f32]) {
         let base = (row / NR) * self.k * NR + row % NR;
         match &self.panels {
-            Panels::F32(buf) => out.iter_mut().zip(buf.as_slice()[base..].iter().step_by(NR)).for_each(|(o, v)| *o = *v),
-            Panels::BF16(v) => out.iter_mut().zip(v[base..].iter().step_by(NR)).for_each(|(o, v)| *o = v.to_f32()),
+            Panels::F32(buf) => out
+                .iter_mut()
+                .zip(buf.as_slice()[base..].iter().step_by(NR))
+                .for_each(|(o, v)| *o = *v),
+            Panels::BF16(v) => out
+                .iter_mut()
+                .zip(v[base..].iter().step_by(NR))
+                .for_each(|(o, v)| *o = v.to_f32()),
         }
     }
 }
@@ -334,9 +390,16 @@ struct Task {
 /// into enough of them for every thread to get several.
 fn plan(m: usize, n: usize, mr: usize, threads: usize) -> Vec<Task> {
     let n_panels = n.div_ceil(NR);
-    let want = if threads > 1 { threads * TASKS_PER_THREAD } else { 1 };
+    let want = if threads > 1 {
+        threads * TASKS_PER_THREAD
+    } else {
+        1
+    };
     // Rows: at most MC per task, and split further when there are too few panels to go round.
-    let row_tasks = m.div_ceil(MC).max(want.div_ceil(n_panels)).min(m.div_ceil(mr));
+    let row_tasks = m
+        .div_ceil(MC)
+        .max(want.div_ceil(n_panels))
+        .min(m.div_ceil(mr));
     let row_chunk = m.div_ceil(row_tasks).next_multiple_of(mr);
     let row_tasks = m.div_ceil(row_chunk);
     // Panels: the output block within OUT_BLOCK_BYTES, enough tasks, and groups of equal size.
@@ -347,7 +410,10 @@ fn plan(m: usize, n: usize, mr: usize, threads: usize) -> Vec<Task> {
     let mut tasks = Vec::new();
     for r0 in (0..m).step_by(row_chunk) {
         for p0 in (0..n_panels).step_by(panels_per_task) {
-            tasks.push(Task { rows: r0..m.min(r0 + row_chunk), panels: p0..n_panels.min(p0 + panels_per_task) });
+            tasks.push(Task {
+                rows: r0..m.min(r0 + row_chunk),
+                panels: p0..n_panels.min(p0 + panels_per_task),
+            });
         }
     }
     tasks
@@ -398,12 +464,18 @@ impl PackedWeight {
 /// Computes one task's output block, K block by K block.
 fn run_task(p: &Product<'_>, task: &Task) {
     let (n, k, mr) = (p.w.n, p.w.k, p.kernel.mr());
-    let mut widened = AlignedF32::zeroed(if matches!(p.w.panels, Panels::BF16(_)) { KC * NR } else { 0 });
+    let mut widened = AlignedF32::zeroed(if matches!(p.w.panels, Panels::BF16(_)) {
+        KC * NR
+    } else {
+        0
+    });
     // The last panel's valid columns go through this full-width tile.
     let mut edge = [0.0f32; MR_MAX * NR];
     let row_blocks = task.rows.len().div_ceil(mr);
     // The blocks in the order this task reads them: K block outer, panel inner.
-    let blocks = (0..k).step_by(KC).flat_map(|k0| task.panels.clone().map(move |panel| (k0, panel)));
+    let blocks = (0..k)
+        .step_by(KC)
+        .flat_map(|k0| task.panels.clone().map(move |panel| (k0, panel)));
     let mut next_blocks = blocks.clone().skip(1);
     for (k0, panel) in blocks {
         let kc = KC.min(k - k0);
@@ -433,7 +505,11 @@ fn run_task(p: &Product<'_>, task: &Task) {
             let a = &lhs[r * kc..][..rows * kc];
             let c = p.out.at(r * n + col0);
             let first = (block * lines_per_tile).min(next_lines);
-            let prefetch = Prefetch { start: next_start.wrapping_add(64 * first), lines: lines_per_tile.min(next_lines - first), per_step };
+            let prefetch = Prefetch {
+                start: next_start.wrapping_add(64 * first),
+                lines: lines_per_tile.min(next_lines - first),
+                per_step,
+            };
             if cols == NR {
                 // SAFETY: `p.kernel` was checked available; rows r..r+rows, columns
                 // col0..col0+NR lie inside out [m, n] and belong to this task alone.
@@ -445,7 +521,10 @@ fn run_task(p: &Product<'_>, task: &Task) {
                     edge[i * NR..][..cols].copy_from_slice(dst);
                 }
                 // SAFETY: `edge` holds MR_MAX ≥ rows rows of NR floats, owned here.
-                unsafe { p.kernel.tile(rows, kc, a, b, edge.as_mut_ptr(), NR, load_c, prefetch) };
+                unsafe {
+                    p.kernel
+                        .tile(rows, kc, a, b, edge.as_mut_ptr(), NR, load_c, prefetch)
+                };
                 for i in 0..rows {
                     // SAFETY: as above.
                     let dst = unsafe { std::slice::from_raw_parts_mut(c.add(i * n), cols) };
@@ -457,18 +536,37 @@ fn run_task(p: &Product<'_>, task: &Task) {
 }
 
 /// out[m, n] = x[m, k] · Wᵀ, or out += x · Wᵀ when `accumulate`, on the fastest kernel.
-pub(crate) fn gemm_packed(x: &[f32], m: usize, w: &PackedWeight, out: &mut [f32], accumulate: bool) -> Result<()> {
+pub(crate) fn gemm_packed(
+    x: &[f32],
+    m: usize,
+    w: &PackedWeight,
+    out: &mut [f32],
+    accumulate: bool,
+) -> Result<()> {
     gemm_packed_with(Kernel::detect(), x, m, w, out, accumulate)
 }
 
 /// [`gemm_packed`] on a chosen kernel (tests compare the kernels with each other).
-pub(crate) fn gemm_packed_with(kernel: Kernel, x: &[f32], m: usize, w: &PackedWeight, out: &mut [f32], accumulate: bool) -> Result<()> {
+pub(crate) fn gemm_packed_with(
+    kernel: Kernel,
+    x: &[f32],
+    m: usize,
+    w: &PackedWeight,
+    out: &mut [f32],
+    accumulate: bool,
+) -> Result<()> {
     let (n, k) = (w.n, w.k);
     if x.len() != m * k || out.len() != m * n {
-        return Err(Error::Shape(format!("packed linear: x has {} values for [{m}, {k}], out {} for [{m}, {n}]", x.len(), out.len())));
+        return Err(Error::Shape(format!(
+            "packed linear: x has {} values for [{m}, {k}], out {} for [{m}, {n}]",
+            x.len(),
+            out.len()
+        )));
     }
     if !kernel.is_available() {
-        return Err(Error::Msg(format!("the {kernel:?} GEMM kernel needs instructions this CPU lacks")));
+        return Err(Error::Msg(format!(
+            "the {kernel:?} GEMM kernel needs instructions this CPU lacks"
+        )));
     }
     if m == 0 || n == 0 {
         return Ok(());
@@ -484,7 +582,14 @@ pub(crate) fn gemm_packed_with(kernel: Kernel, x: &[f32], m: usize, w: &PackedWe
     let mr = kernel.mr();
     with_lhs_buffer(m * k, |lhs| {
         pack_lhs(x, m, k, mr, lhs, parallel);
-        let product = Product { kernel, lhs, w, m, out: OutPtr(out.as_mut_ptr()), accumulate };
+        let product = Product {
+            kernel,
+            lhs,
+            w,
+            m,
+            out: OutPtr(out.as_mut_ptr()),
+            accumulate,
+        };
         let tasks = plan(m, n, mr, if parallel { threads } else { 1 });
         if parallel {
             tasks.par_iter().for_each(|t| run_task(&product, t));

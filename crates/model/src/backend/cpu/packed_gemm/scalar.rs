@@ -12,7 +12,15 @@ pub(super) const MR: usize = 4;
 /// # Safety
 /// `c` addresses `rows` rows of `NR` writable floats `ldc` apart that nothing else accesses
 /// during the call.
-pub(super) unsafe fn tile(rows: usize, kc: usize, a: &[f32], b: &[f32], c: *mut f32, ldc: usize, load_c: bool) {
+pub(super) unsafe fn tile(
+    rows: usize,
+    kc: usize,
+    a: &[f32],
+    b: &[f32],
+    c: *mut f32,
+    ldc: usize,
+    load_c: bool,
+) {
     for i in 0..rows {
         let mut acc = [0.0f32; NR];
         // SAFETY: the caller hands over these NR floats of row i exclusively.
