@@ -37,3 +37,10 @@ def format_state(bins) -> str:
 
 def state_text(state, max_state_dim: int = MAX_STATE_DIM) -> str:
     return "State: " + format_state(state_bins(state, max_state_dim))
+
+
+def bin_margin(normalized) -> float:
+    """Smallest distance of s/3 to a bin edge (where a different rounding could flip a bin); the
+    fixture scripts keep it well above f32 noise."""
+    u = np.asarray(normalized, dtype=np.float64) / 3
+    return float(np.abs(u[:, None] - np.append(BIN_EDGES, 1.0)[None, :]).min())

@@ -1,13 +1,10 @@
-"""Makes the helpers in python/training (e.g. qwen35_tiny) importable from the tests, and gives
-the CLI tests the built binary."""
+"""Gives the CLI tests the built binary. The references they compare with come from the installed
+packages `internvla_training` and `internvla_ref` (`pip install -e python/training`)."""
 
 import os
-import sys
 from pathlib import Path
 
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,6 @@
 """`internvla act` (the Rust CLI) against the PyTorch reference policy on a fresh random bundle.
 
-The bundle is exported here, in a temporary directory, by `a15_policy.create_bundle`, and differs from
+The bundle is exported here, in a temporary directory, by `a15.create_bundle`, and differs from
 every committed fixture (its own seed and shapes): 6 layers [L,L,F,L,L,F] in both stacks, GQA 4 over
 1 kv head, GDN Hk 2 / Hv 6 with Dk 12 / Dv 20, rope_theta 1e6, a vision tower with the released patch
 16 and the released processor settings (224 → 256, 64 tokens per view), expert hidden 40, bf16 storage
@@ -25,7 +25,6 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
@@ -34,13 +33,10 @@ import pytest
 import torch
 from PIL import Image
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import a15_policy as a15  # noqa: E402
-import qwen35_tiny  # noqa: E402
+from internvla_training import a15
+from internvla_training.environment import FIXTURES, check_versions, configure_torch
 
-ROOT = Path(__file__).resolve().parents[3]
-TOKENIZER_SOURCES = [ROOT / "tests" / "fixtures" / "tokenize" / "qwen_tiny",
-                     ROOT / "tests" / "fixtures" / "policy" / "tiny_a15_bf16" / "vlm"]
+TOKENIZER_SOURCES = [FIXTURES / "tokenize" / "qwen_tiny", FIXTURES / "policy" / "tiny_a15_bf16" / "vlm"]
 SEED = 9313
 NOISE_SEED = 9314
 ACTION_TOL = 1e-4
@@ -113,8 +109,8 @@ class Reference:
     """The exported bundle, the camera PNGs, the noise file and the reference answers."""
 
     def __init__(self, root: Path):
-        qwen35_tiny.assert_pinned_versions()
-        qwen35_tiny.configure_torch()
+        check_versions()
+        configure_torch()
         spec = build_spec()
         self.root = root
         self.bundle = root / "bundle"
@@ -246,7 +242,7 @@ def main() -> None:
         ref = Reference(Path(root))
         res = ref.results["accumulated"]
         print(f"bundle: {sorted(p.name for p in ref.bundle.iterdir())}")
-        print(f"prompt {ref.pre['input_ids'].shape[1]} tokens, grids {ref.pre['image_grid_thw'].tolist()}, "
+        print(f"prompt {ref.pre.input_ids.shape[1]} tokens, grids {ref.pre.image_grid_thw.tolist()}, "
               f"noise floor {ref.noise_floor:.2e}")
         print(f"actions {res['actions'].shape}, max |a| {np.abs(res['actions']).max():.3f}; "
               f"accumulated vs exact {np.abs(res['actions'] - ref.results['exact']['actions']).max():.2e}")

@@ -17,7 +17,6 @@ Run this file directly (`python python/training/tests/test_logits_cli.py`) to ex
 from __future__ import annotations
 
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
@@ -27,8 +26,8 @@ import safetensors.numpy
 import torch
 from transformers import Qwen3_5Config, Qwen3_5ForConditionalGeneration
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import qwen35_tiny as tiny  # noqa: E402
+from internvla_training import qwen35_tiny as tiny
+from internvla_training.environment import check_versions, configure_torch
 
 SEED = 4242
 VOCAB = 384
@@ -105,8 +104,8 @@ class Reference:
     """The checkpoint directory plus HF's answers for each prompt."""
 
     def __init__(self, root: Path):
-        tiny.assert_pinned_versions()
-        tiny.configure_torch()
+        check_versions()
+        configure_torch()
         self.model = build_model()
         self.dir = root / "qwen35_cli_check"
         self.model.save_pretrained(self.dir)

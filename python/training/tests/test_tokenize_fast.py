@@ -11,20 +11,16 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
+from internvla_ref.fast import FastReference
+from internvla_training.environment import FIXTURES, REPO_ROOT
 
-from internvla_ref.fast import FastReference  # noqa: E402
-
-ROOT = HERE.parents[2]
-FAST_DIR = ROOT / "tests" / "fixtures" / "tokenize" / "fast_tiny"
-BIN = os.environ.get("INTERNVLA_BIN", str(ROOT / "target" / "debug" / "internvla"))
+FAST_DIR = FIXTURES / "tokenize" / "fast_tiny"
+BIN = os.environ.get("INTERNVLA_BIN", str(REPO_ROOT / "target" / "debug" / "internvla"))
 
 pytestmark = pytest.mark.skipif(not Path(BIN).exists(), reason=f"internvla binary not built ({BIN})")
 

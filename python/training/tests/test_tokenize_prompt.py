@@ -10,22 +10,18 @@ import json
 import os
 import random
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
+from internvla_ref import prompt as P
+from internvla_ref.state import state_bins
+from internvla_training.environment import FIXTURES, REPO_ROOT
 
-from internvla_ref import prompt as P  # noqa: E402
-from internvla_ref.state import state_bins  # noqa: E402
-
-ROOT = HERE.parents[2]
-FIX = ROOT / "tests" / "fixtures" / "tokenize"
+FIX = FIXTURES / "tokenize"
 VLM = FIX / "qwen_tiny"
-BIN = os.environ.get("INTERNVLA_BIN", str(ROOT / "target" / "debug" / "internvla"))
+BIN = os.environ.get("INTERNVLA_BIN", str(REPO_ROOT / "target" / "debug" / "internvla"))
 
 pytestmark = pytest.mark.skipif(not Path(BIN).exists(), reason=f"internvla binary not built ({BIN})")
 

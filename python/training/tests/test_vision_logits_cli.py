@@ -19,7 +19,6 @@ The binary is $INTERNVLA_BIN (scripts/test.sh sets it); the tests skip only when
 from __future__ import annotations
 
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -27,11 +26,12 @@ import pytest
 import safetensors.numpy
 import torch
 from PIL import Image
-from transformers import Qwen2VLImageProcessor, Qwen2VLImageProcessorPil
+from transformers import Qwen2VLImageProcessor, Qwen2VLImageProcessorPil, Qwen3_5ForConditionalGeneration
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import make_vision_fixtures as mvf  # noqa: E402
-import qwen35_tiny as tiny  # noqa: E402
+from internvla_training import qwen35_tiny as tiny
+from internvla_training.a15.processing import resize_with_pad
+from internvla_training.environment import configure_torch
+from internvla_training.fixtures import vision as mvf
 
 SEED = 5151
 PAD, VIDEO, VSTART, VEND = 250, 251, 248, 249
@@ -62,7 +62,7 @@ def build_model():
     )
     cfg.tie_word_embeddings = True
     torch.manual_seed(SEED)
-    model = mvf.Qwen3_5ForConditionalGeneration(cfg).eval()
+    model = Qwen3_5ForConditionalGeneration(cfg).eval()
     tiny.randomize_parameters(model, seed=SEED, embed_std=EMBED_STD, final_norm_multiplier=FINAL_NORM_MULTIPLIER)
     return model
 
@@ -77,7 +77,7 @@ def hf_pixels(mode: str, imgs: list[np.ndarray]):
     else:
         floats = [torch.from_numpy(i).permute(2, 0, 1).float() / 255 for i in imgs]
         if mode == "pad":
-            floats = [mvf.resize_with_pad(f, PAD_SIDE, PAD_SIDE) for f in floats]
+            floats = [resize_with_pad(f, PAD_SIDE, PAD_SIDE) for f in floats]
         out = Qwen2VLImageProcessor(**PROC)(images=floats, do_rescale=False, input_data_format="channels_first",
                                             return_tensors="pt")
     return out["pixel_values"], out["image_grid_thw"]
@@ -132,7 +132,7 @@ def hf_reference(model, mode: str, imgs):
 
 class Reference:
     def __init__(self, root: Path):
-        tiny.configure_torch()
+        configure_torch()
         self.model = build_model()
         self.dir = root / "vlm"
         self.model.save_pretrained(self.dir)

@@ -1,21 +1,21 @@
 """Tiny random Qwen3.5 checkpoints and the HF reference computations the Rust runtime is checked against.
 
-Shared by `make_qwen35_fixtures.py` (committed golden files) and `tests/test_logits_cli.py` (a fresh
-checkpoint per test run). Everything runs on CPU in float32 with the pure-PyTorch fallbacks of
-transformers 5.23.0 (no fla / causal-conv1d kernels), see spec/qwen35.md §9.
+Shared by the fixture generators (`fixtures.qwen35`, `fixtures.vision`, the A1.5 policy's
+`a15.randomize`) and the CLI tests (a fresh checkpoint per test run): seeded re-randomization, forwards
+with named taps, cached prefill and greedy decode, cache snapshots, and the float64 reference (the f64
+gated delta rule and RMSNorms, also patched in by `a15.float64`). Everything runs on CPU in float32 with
+the pure-PyTorch fallbacks of transformers 5.23.0 (no fla / causal-conv1d kernels), see spec/qwen35.md §9.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 
 import torch
-import transformers
 from torch import nn
 from transformers.cache_utils import DynamicLayer, LinearAttentionLayer
 from transformers.models.qwen3_5 import modeling_qwen3_5 as qwen35
-
-PINNED_TRANSFORMERS = "5.23.0"
 
 # Re-randomization scales (spec/qwen35.md §9.2). Default init leaves norms at 0 / 1, which would hide
 # a missing "+1" on zero-centered RMSNorms; every parameter is redrawn instead.
@@ -26,19 +26,6 @@ LAYER_NORM_STD = 0.1  # weight = 1 + N(0, std), bias = N(0, std)
 CONV1D_STD = 0.3  # depthwise GDN conv taps; larger than linears so the SiLU after the conv is not ~linear
 DT_BIAS_STD = 0.5  # dt_bias = 1 + N(0, std)
 A_RANGE = (0.01, 16.0)  # A_log = log U(lo, hi)
-
-
-def assert_pinned_versions() -> None:
-    """Golden numbers are only meaningful for the pinned transformers release."""
-    assert transformers.__version__ == PINNED_TRANSFORMERS, (
-        f"transformers {transformers.__version__} found, fixtures are defined for {PINNED_TRANSFORMERS}"
-    )
-
-
-def configure_torch() -> None:
-    """Single-threaded deterministic CPU math, so reruns give identical bytes on one machine."""
-    torch.use_deterministic_algorithms(True)
-    torch.set_num_threads(1)
 
 
 def randomize_parameters(
@@ -236,7 +223,7 @@ def random_ids(seed: int, length: int, high: int) -> torch.Tensor:
 # and this reference is the noise floor each fixture records and bounds.
 
 
-def _gated_delta_rule_f64(query, key, value, g, beta, initial_state=None, output_final_state=False,
+def gated_delta_rule_f64(query, key, value, g, beta, initial_state=None, output_final_state=False,
                           use_qk_l2norm_in_kernel=False, chunk_size=64, **_):
     """spec §3.2 recurrence, in the dtype of the inputs (float64 here); same signature as HF's rules."""
     out_dtype = query.dtype
@@ -261,13 +248,26 @@ def _gated_delta_rule_f64(query, key, value, g, beta, initial_state=None, output
     return out.transpose(1, 2).contiguous().to(out_dtype), (state if output_final_state else None)
 
 
-def _rms_norm_f64(self, x):
+def rms_norm_f64(self, x):
     return x * torch.rsqrt(x.pow(2).mean(-1, keepdim=True) + self.eps) * (1.0 + self.weight)
 
 
-def _gated_rms_norm_f64(self, x, gate):
+def gated_rms_norm_f64(self, x, gate):
     x = x * torch.rsqrt(x.pow(2).mean(-1, keepdim=True) + self.variance_epsilon)
     return self.weight * x * nn.functional.silu(gate)
+
+
+@contextlib.contextmanager
+def patched(replacements: list[tuple[object, str, object]]):
+    """Sets each (owner, attribute, replacement) for the duration of the block, then restores them."""
+    saved = [(owner, name, getattr(owner, name)) for owner, name, _ in replacements]
+    try:
+        for owner, name, replacement in replacements:
+            setattr(owner, name, replacement)
+        yield
+    finally:
+        for owner, name, original in saved:
+            setattr(owner, name, original)
 
 
 @torch.no_grad()
@@ -275,17 +275,10 @@ def f64_logits(model: nn.Module, ids: torch.Tensor) -> torch.Tensor:
     """Uncached logits [L, V] of a float64 copy of `model`, with no float32 step left in the text path
     (except RoPE cos/sin, which HF builds in f32 by definition)."""
     model64 = copy.deepcopy(model).to(torch.float64)
-    patched = [
-        (qwen35, "torch_chunk_gated_delta_rule", _gated_delta_rule_f64),
-        (qwen35, "torch_recurrent_gated_delta_rule", _gated_delta_rule_f64),
-        (qwen35.Qwen3_5RMSNorm, "forward", _rms_norm_f64),
-        (qwen35.Qwen3_5RMSNormGated, "forward", _gated_rms_norm_f64),
-    ]
-    saved = [(owner, name, getattr(owner, name)) for owner, name, _ in patched]
-    try:
-        for owner, name, replacement in patched:
-            setattr(owner, name, replacement)
+    with patched([
+        (qwen35, "torch_chunk_gated_delta_rule", gated_delta_rule_f64),
+        (qwen35, "torch_recurrent_gated_delta_rule", gated_delta_rule_f64),
+        (qwen35.Qwen3_5RMSNorm, "forward", rms_norm_f64),
+        (qwen35.Qwen3_5RMSNormGated, "forward", gated_rms_norm_f64),
+    ]):
         return model64(input_ids=ids[None], use_cache=False).logits[0].clone()
-    finally:
-        for owner, name, original in saved:
-            setattr(owner, name, original)

@@ -1,0 +1,41 @@
+"""`python -m internvla_training SUBCOMMAND …`: the command line of the training-side package.
+
+    python -m internvla_training fixtures tokenize|qwen35|vision|policy [ARGS …]
+    python -m internvla_training fixtures all
+
+`fixtures NAME` runs one generator of tests/fixtures/ with its own options (`fixtures NAME --help`);
+`fixtures all` runs the four in dependency order with their defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+# In dependency order: the policy fixtures take their tokenizer from tokenize/qwen_tiny.
+FIXTURES = ("tokenize", "qwen35", "vision", "policy")
+
+
+def run_fixtures(name: str, args: list[str]) -> None:
+    names = FIXTURES if name == "all" else (name,)
+    if name == "all" and args:
+        raise SystemExit(f"`fixtures all` takes no options (got {args}); run one generator to pass options")
+    for generator in names:
+        print(f"== fixtures {generator}", flush=True)
+        importlib.import_module(f"internvla_training.fixtures.{generator}").main(args)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m internvla_training", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+    fixtures = commands.add_parser("fixtures", help="regenerate golden fixtures under tests/fixtures/",
+                                   description="Regenerates golden fixtures; options after NAME go to that generator.")
+    fixtures.add_argument("name", choices=(*FIXTURES, "all"))
+    fixtures.add_argument("args", nargs=argparse.REMAINDER, help="options of the generator")
+    ns = parser.parse_args(argv)
+    if ns.command == "fixtures":
+        run_fixtures(ns.name, ns.args)
+
+
+if __name__ == "__main__":
+    main()
