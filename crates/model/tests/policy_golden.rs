@@ -7,13 +7,12 @@ mod common;
 
 use internvla_model::config::Qwen35Config;
 use internvla_model::policy::{
-    A15Config, A15Model, A15Options, ForesightMode, SampleContext, SamplerOptions, TimeSchedule,
+    A15Config, A15Options, A15Policy, ForesightMode, PolicyWeights, SamplerOptions, StageTimings,
+    TimeSchedule, VlmAssets,
 };
-use internvla_model::qwen35::{Positions, RopeFrequencies, Taps};
 use internvla_model::weights::{SafetensorsStore, WeightDTypePolicy};
-use internvla_model::{Device, Tensor};
+use internvla_model::{Device, Positions, RopeFrequencies, Taps, Tensor};
 use std::path::PathBuf;
-use std::sync::Arc;
 
 const TOL: f32 = 1e-4;
 const CPU: Device = Device::Cpu;
@@ -40,26 +39,25 @@ impl Golden {
     }
 }
 
-fn load(case: &str, options: A15Options) -> (A15Model, Qwen35Config) {
+fn load(case: &str, options: A15Options) -> (A15Policy, Qwen35Config) {
     let dir = bundle(case);
     let cfg = A15Config::from_path(&dir).unwrap();
-    let vlm = Qwen35Config::from_path(dir.join("vlm")).unwrap();
-    let text = vlm.text("vlm/config.json").unwrap();
-    let store = Arc::new(SafetensorsStore::open(dir.join("model.safetensors")).unwrap());
+    let vlm = VlmAssets::open(dir.join("vlm")).unwrap();
+    let weights = PolicyWeights::open(dir.join("model.safetensors")).unwrap();
     let (model, report) =
-        A15Model::load(store, cfg, &text, &CPU, options).unwrap_or_else(|e| panic!("{case}: {e}"));
+        A15Policy::load(cfg, &vlm, &weights, options).unwrap_or_else(|e| panic!("{case}: {e}"));
     assert!(report.is_clean(), "{report}");
-    (model, vlm)
+    (model, vlm.config().clone())
 }
 
 /// Prompt embeddings with the reference's image features in the pad rows, and its positions.
-fn prefix_inputs(model: &A15Model, vlm: &Qwen35Config, g: &Golden) -> (Tensor, Positions) {
+fn prefix_inputs(model: &A15Policy, vlm: &Qwen35Config, g: &Golden) -> (Tensor, Positions) {
     let ids: Vec<u32> = g
         .i64("pre.prompt_ids")
         .into_iter()
         .map(|v| v as u32)
         .collect();
-    let embeds = model.vlm_text.embed(&ids).unwrap();
+    let embeds = model.text_embeddings(&ids).unwrap();
     let pads: Vec<usize> = ids
         .iter()
         .enumerate()
@@ -84,8 +82,8 @@ fn check(case: &str, schedule: TimeSchedule, foresight: ForesightMode, options: 
     let g = Golden::open(case);
     let (embeds, positions) = prefix_inputs(&model, &vlm, &g);
     let prefix = model.prefix(&embeds, &positions, None).unwrap();
-    for (i, kv) in prefix.layers.iter().enumerate() {
-        if let Some((k, v)) = kv {
+    for i in 0..prefix.cache().layers.len() {
+        if let Some((k, v)) = prefix.cache().key_value(i) {
             let dk = k
                 .transpose(0, 1)
                 .unwrap()
@@ -108,14 +106,12 @@ fn check(case: &str, schedule: TimeSchedule, foresight: ForesightMode, options: 
         foresight,
     };
     let actions = model
-        .sample(
+        .denoise(
             &prefix,
             &g.t("input.noise"),
             &options,
-            &mut SampleContext {
-                taps: Some(&mut taps),
-                ..Default::default()
-            },
+            &mut StageTimings::default(),
+            Some(&mut taps),
         )
         .unwrap();
     let d = taps
@@ -124,7 +120,7 @@ fn check(case: &str, schedule: TimeSchedule, foresight: ForesightMode, options: 
         .max_abs_diff(&g.t("suffix.foresight"))
         .unwrap();
     assert!(d <= TOL, "{case}: foresight tokens |Δ| {d:.3e}");
-    for k in 0..model.config.num_inference_steps {
+    for k in 0..model.config().num_inference_steps {
         for name in ["t", "time_embedding", "x", "velocity"] {
             let key = format!("step.{k}.{name}");
             let want = if name == "time_embedding" {
@@ -206,14 +202,15 @@ fn cached_foresight_equals_recompute() {
     let noise = g.t("input.noise");
     let run = |foresight| {
         model
-            .sample(
+            .denoise(
                 &prefix,
                 &noise,
                 &SamplerOptions {
                     schedule: TimeSchedule::Accumulated,
                     foresight,
                 },
-                &mut SampleContext::default(),
+                &mut StageTimings::default(),
+                None,
             )
             .unwrap()
     };
@@ -237,11 +234,12 @@ fn rotary_rounding_is_selectable_and_matters() {
     let (embeds, positions) = prefix_inputs(&model, &vlm, &g);
     let prefix = model.prefix(&embeds, &positions, None).unwrap();
     let a = model
-        .sample(
+        .denoise(
             &prefix,
             &g.t("input.noise"),
             &SamplerOptions::default(),
-            &mut SampleContext::default(),
+            &mut StageTimings::default(),
+            None,
         )
         .unwrap();
     let d = a.max_abs_diff(&g.t("actions.model")).unwrap();

@@ -5,8 +5,9 @@
 
 mod common;
 
-use internvla_model::qwen35::{LayerCache, LoadOptions, Qwen35ForCausalLM, Taps, TextModelOptions};
+use internvla_model::qwen35::{LayerCache, LoadOptions, Qwen35ForCausalLM, TextModelOptions};
 use internvla_model::weights::{SafetensorsStore, WeightDTypePolicy};
+use internvla_model::Taps;
 use internvla_model::{DeltaRuleMode, Device, Tensor};
 use std::path::PathBuf;
 
@@ -91,7 +92,7 @@ fn check_prompts(case: &str, mode: DeltaRuleMode) {
         let ids = golden.ids(&format!("{prompt}.input_ids"));
         let mut taps = Taps::default();
         lm.forward_ids(&ids, None, Some(&mut taps)).unwrap();
-        let n_layers = lm.model.layers.len();
+        let n_layers = lm.model.config().layer_types.len();
         assert_eq!(taps.entries.len(), 2 * n_layers + 3, "taps recorded");
         let worst = compare_taps(case, prompt, &taps, &golden);
         eprintln!(
@@ -149,7 +150,7 @@ fn check_decode(case: &str) {
     }
     let steps = golden.ids("decode.step_ids");
     let want = golden.tensor("decode.step_logits").to_vec_f32().unwrap();
-    let vocab = lm.model.config.vocab_size;
+    let vocab = lm.model.config().vocab_size;
     let mut prev = logits.to_vec_f32().unwrap()[(prompt.len() - 1) * vocab..].to_vec();
     let mut worst = 0.0f32;
     for (j, &tok) in steps.iter().enumerate() {
@@ -242,13 +243,6 @@ fn bf16_kept_weights_match_widened_weights() {
         ..Default::default()
     };
     let (lm, _) = Qwen35ForCausalLM::from_dir(fixture(case), &Device::Cpu, options).unwrap();
-    assert_eq!(
-        lm.model.layers[0]
-            .mlp_residual(&Tensor::zeros([1, lm.model.config.hidden_size], &Device::Cpu).unwrap())
-            .unwrap()
-            .dims(),
-        [1, lm.model.config.hidden_size]
-    );
     let logits = lm.forward_ids(&ids, None, None).unwrap();
     let d = logits.max_abs_diff(&golden.tensor("long.logits")).unwrap();
     assert!(d <= TOL, "bf16-kept logits |Δ| = {d:.3e}");

@@ -5,12 +5,13 @@
 mod golden;
 
 use golden::{max_abs, Golden};
-use internvla_model::qwen35::{LoadOptions, Taps};
+use internvla_model::qwen35::LoadOptions;
 use internvla_model::vision::tower::axial_rotary;
 use internvla_model::vision::{
     FloatImage, ImagePatches, Preprocessor, PreprocessorConfig, Qwen35Vlm,
 };
 use internvla_model::Device;
+use internvla_model::Taps;
 
 const DIR: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -113,7 +114,7 @@ fn layer_by_layer_against_transformers() {
         cfg.spatial_merge_size,
         cfg.hidden_size / cfg.num_heads,
         cfg.rope_theta(),
-        internvla_model::qwen35::RopeFrequencies::Exact,
+        internvla_model::RopeFrequencies::Exact,
     );
     assert!(
         max_abs(&cos, &g.f32("vision.rope.cos")) <= 1e-6
@@ -138,7 +139,7 @@ fn layer_by_layer_against_transformers() {
     assert_eq!(out.rope.rope_delta, g.i64("rope.delta")[0], "rope delta");
 
     check(&taps, &g, "embed", "text.embed", 1e-5);
-    let layers = vlm.lm.model.layers.len();
+    let layers = vlm.lm.model.config().layer_types.len();
     for i in 0..layers {
         check(
             &taps,
@@ -195,7 +196,7 @@ fn cached_decode_continues_at_the_rope_delta() {
     );
     let want_ids = g.i64("decode.ids");
     let want = g.f32("decode.logits");
-    let vocab = vlm.lm.model.config.vocab_size;
+    let vocab = vlm.lm.model.config().vocab_size;
     let margin = g.f32("decode.min_top2_margin")[0];
     assert!(
         margin > 1e-3,

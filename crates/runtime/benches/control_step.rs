@@ -7,15 +7,11 @@
 //! `cargo bench -p internvla-runtime --bench control_step [-- --repeats N --no-baseline]`
 
 use internvla_model::config::Qwen35Config;
-use internvla_model::policy::{A15Config, A15Model, A15Options, VLM_PREFIX};
-use internvla_model::tokenize::prompt::PromptBuilder;
-use internvla_model::vision::{
-    ImageTokenIds, Preprocessor, PreprocessorConfig, RgbImage, VisionTower,
+use internvla_model::policy::{
+    A15Config, A15Options, A15Policy, PolicyWeights, PreprocessorConfig, RgbImage, VlmAssets,
 };
-use internvla_model::weights::{WeightDTypePolicy, WeightLoader};
-use internvla_model::Device;
 use internvla_runtime::{
-    Embodiment, Noise, Observation, Policy, PolicyOptions, PolicyParts, StateActionMap, Stats,
+    Embodiment, Noise, Observation, Policy, PolicyOptions, StateActionMap, Stats,
 };
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -111,8 +107,6 @@ fn main() {
 
     let tiny = root().join("tests/fixtures/policy/tiny_a15_bf16");
     let vlm = vlm_config_2b(&tiny.join("vlm"));
-    let text = vlm.text("2B").expect("text config");
-    let vision = vlm.vision_config.clone().expect("vision config");
     let mut cfg_json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(tiny.join("config.json")).expect("config"))
             .expect("json");
@@ -121,16 +115,18 @@ fn main() {
     let cfg = A15Config::from_json(&cfg_json.to_string(), "2B policy").expect("policy config");
 
     let t0 = Instant::now();
-    let loader = WeightLoader::random(2026, Device::Cpu, WeightDTypePolicy::F32);
-    let (model, _) =
-        A15Model::load_from(&loader, cfg.clone(), &text, A15Options::default()).expect("model");
-    let visual = VisionTower::load(&loader.root().pp(VLM_PREFIX).pp("model.visual"), &vision)
-        .expect("tower");
+    // The tiny fixture's tokenizer and template with the 2B configs and the Qwen3.5 processor.
+    let assets = VlmAssets::with_config(tiny.join("vlm"), vlm)
+        .expect("2B VLM assets")
+        .with_preprocessor(PreprocessorConfig::qwen35());
+    let (model, _) = A15Policy::load(
+        cfg,
+        &assets,
+        &PolicyWeights::Random { seed: 2026 },
+        A15Options::default(),
+    )
+    .expect("model");
     let build_s = t0.elapsed().as_secs_f64();
-    let preprocessor = Preprocessor::new(PreprocessorConfig::qwen35()).expect("processor");
-    let prompts = PromptBuilder::from_dir(tiny.join("vlm"))
-        .expect("tokenizer")
-        .with_image_tokens(64);
     let emb = Embodiment::from_path(&tiny.join("embodiment.toml")).expect("embodiment");
     // With a baseline, its stats and state: the same state bins, so the same prompt on both sides.
     let stats = match base.as_ref().map(|b| b["stats"].to_string()) {
@@ -145,22 +141,7 @@ fn main() {
         None => (0..14).map(|i| 0.05 * i as f32 - 0.3).collect(),
     };
     let map = StateActionMap::new(emb, &stats, 32, 32).expect("map");
-    let tokens = ImageTokenIds {
-        image_pad: vlm.image_token_id,
-        video_pad: vlm.video_token_id,
-        vision_start: vlm.vision_start_token_id,
-        vision_end: vlm.vision_end_token_id,
-    };
-    let policy = Policy::from_parts(PolicyParts {
-        model,
-        visual,
-        preprocessor,
-        prompts,
-        tokens,
-        map,
-        options: PolicyOptions::default(),
-        bundle_hash: "synthetic-2b".into(),
-    });
+    let policy = Policy::from_model(model, map, PolicyOptions::default(), "synthetic-2b".into());
 
     let mut rng = internvla_model::rng::SeededRng::new(5);
     let mut frame = |name: &str| {

@@ -7,12 +7,9 @@
 use crate::embodiment::Embodiment;
 use crate::error::{Result, RuntimeError};
 use crate::stats::Stats;
-use internvla_model::config::Qwen35Config;
-use internvla_model::policy::A15Config;
-use internvla_model::weights::SafetensorsStore;
+use internvla_model::policy::{A15Config, PolicyWeights, VlmAssets};
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 /// Files the VLM asset directory must hold (the chat template may also live inside
 /// `tokenizer_config.json`).
@@ -22,18 +19,16 @@ pub const VLM_ASSETS: &[&str] = &["config.json", "tokenizer.json", "preprocessor
 pub struct Bundle {
     /// The bundle directory.
     pub dir: PathBuf,
-    /// The VLM asset directory.
-    pub vlm_dir: PathBuf,
     /// The policy config.
     pub config: A15Config,
-    /// The VLM config.
-    pub vlm_config: Qwen35Config,
+    /// The VLM asset directory and its config.
+    pub vlm: VlmAssets,
     /// Normalization statistics.
     pub stats: Stats,
     /// The embodiment the bundle carries, if any.
     pub embodiment: Option<Embodiment>,
-    /// The weights.
-    pub store: Arc<SafetensorsStore>,
+    /// The weights (memory-mapped).
+    pub weights: PolicyWeights,
     /// SHA-256 over config.json, stats.json, the embodiment and the safetensors header (hex,
     /// first 16 bytes): identifies the bundle without reading gigabytes of weights.
     pub hash: String,
@@ -67,13 +62,7 @@ impl Bundle {
         }
         let config = A15Config::from_path(&config_path)?;
         let vlm_dir = Self::find_vlm(&dir, vlm_dir, &config)?;
-        let vlm_config = Qwen35Config::from_path(&vlm_dir)?;
-        if vlm_config.vision_config.is_none() {
-            return Err(bundle_err(
-                &vlm_dir,
-                "the VLM config.json has no vision_config: A1.5 needs the Qwen3.5 vision tower",
-            ));
-        }
+        let vlm = VlmAssets::open(&vlm_dir)?;
         let stats_path = dir.join("stats.json");
         if !stats_path.is_file() {
             return Err(bundle_err(
@@ -93,14 +82,15 @@ impl Bundle {
         if !weights.is_file() {
             return Err(bundle_err(&dir, "no model.safetensors"));
         }
-        let store = Arc::new(SafetensorsStore::open(&weights)?);
+        let weights_path = weights;
+        let weights = PolicyWeights::open(&weights_path)?;
         let mut h = Sha256::new();
         h.update(read(&config_path)?);
         h.update(&stats_bytes);
         if emb_path.is_file() {
             h.update(read(&emb_path)?);
         }
-        h.update(header_bytes(&weights)?);
+        h.update(header_bytes(&weights_path)?);
         let hash: String = h
             .finalize()
             .iter()
@@ -109,12 +99,11 @@ impl Bundle {
             .collect();
         Ok(Bundle {
             dir,
-            vlm_dir,
             config,
-            vlm_config,
+            vlm,
             stats,
             embodiment,
-            store,
+            weights,
             hash,
         })
     }

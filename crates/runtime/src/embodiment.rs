@@ -23,10 +23,7 @@ use crate::error::{Result, RuntimeError};
 use crate::normalize::NormalizationMode;
 use std::path::Path;
 
-/// The control modes the A1.5 prompt knows (official_model.md §1.5).
-pub const CONTROL_MODES: &[&str] = &["joint", "end_effector", "vqa"];
-/// View slots of the model: primary, left (or only) wrist, right wrist.
-pub const MAX_VIEWS: usize = 3;
+pub use internvla_model::policy::{ControlMode, MAX_VIEWS};
 
 /// The state side.
 #[derive(Clone, Debug, serde::Deserialize)]
@@ -74,8 +71,8 @@ pub struct Embodiment {
     /// The stats.json robot key.
     pub robot: String,
     /// The prompt's control mode.
-    #[serde(default = "default_mode")]
-    pub control_mode: String,
+    #[serde(default)]
+    pub control_mode: ControlMode,
     /// Normalization of state and actions.
     #[serde(default)]
     pub normalization: NormalizationMode,
@@ -85,10 +82,6 @@ pub struct Embodiment {
     pub state: StateSpec,
     /// Action mapping.
     pub action: ActionSpec,
-}
-
-fn default_mode() -> String {
-    "joint".into()
 }
 
 impl Embodiment {
@@ -123,13 +116,6 @@ impl Embodiment {
                 "{} cameras given ({}), the model has {MAX_VIEWS} view slots",
                 self.cameras.len(),
                 self.cameras.join(", ")
-            ));
-        }
-        if !CONTROL_MODES.contains(&self.control_mode.as_str()) {
-            return bad(format!(
-                "unknown control_mode \"{}\"; known: {}",
-                self.control_mode,
-                CONTROL_MODES.join(", ")
             ));
         }
         for (side, reorder) in [
@@ -192,18 +178,6 @@ impl Embodiment {
                 ))
             })
     }
-}
-
-/// Scatters raw values into a zeroed vector of `width` model slots.
-pub fn to_slots(raw: &[f32], reorder: Option<&[usize]>, width: usize) -> Vec<f32> {
-    let mut out = vec![0.0f32; width];
-    for (i, &v) in raw.iter().enumerate() {
-        let slot = reorder.map_or(i, |r| r[i]);
-        if slot < width {
-            out[slot] = v;
-        }
-    }
-    out
 }
 
 /// Gathers raw values back out of model slots.

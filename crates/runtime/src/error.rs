@@ -7,12 +7,9 @@ pub enum RuntimeError {
     /// From the model crate (weights, configs, tensors).
     #[error(transparent)]
     Model(#[from] internvla_model::Error),
-    /// From tokenization (tokenizer, template, state bins).
+    /// From the policy model (tokenizer, template, images, weights).
     #[error(transparent)]
-    Tokenize(#[from] internvla_model::tokenize::TokenizeError),
-    /// From image decoding and preprocessing.
-    #[error(transparent)]
-    Vision(#[from] internvla_model::vision::VisionError),
+    Policy(#[from] internvla_model::policy::PolicyError),
     /// A file that cannot be read.
     #[error("{path}: {source}")]
     Io {

@@ -10,7 +10,7 @@ pub mod error;
 pub mod normalize;
 pub mod observation;
 pub mod policy;
-pub mod process;
+pub mod state_action_map;
 pub mod stats;
 
 pub use bundle::Bundle;
@@ -18,6 +18,6 @@ pub use embodiment::Embodiment;
 pub use error::{Result, RuntimeError};
 pub use normalize::{NormalizationMode, Normalizer};
 pub use observation::{ActionChunk, ChunkHeader, Noise, Observation};
-pub use policy::{Policy, PolicyOptions, PolicyParts, PreparedObservation};
-pub use process::StateActionMap;
+pub use policy::{Policy, PolicyOptions};
+pub use state_action_map::StateActionMap;
 pub use stats::Stats;

@@ -1,6 +1,6 @@
 //! What goes into a control step and what comes out.
 
-use internvla_model::vision::RgbImage;
+use internvla_model::policy::{ControlMode, RgbImage};
 use std::collections::BTreeMap;
 
 /// One observation: camera frames by camera name (the embodiment maps names to view slots),
@@ -13,8 +13,8 @@ pub struct Observation {
     pub state: Vec<f32>,
     /// The task instruction.
     pub task: String,
-    /// Control mode override (`joint`, `end_effector`, `vqa`); the embodiment's when None.
-    pub control_mode: Option<String>,
+    /// Control mode override; the embodiment's when None.
+    pub control_mode: Option<ControlMode>,
     /// Capture time of the observation (ns), copied into the chunk header.
     pub stamp_ns: Option<u64>,
 }
@@ -43,6 +43,8 @@ pub struct ChunkHeader {
     pub bundle_hash: String,
     /// Wall time per stage (ms): preprocess, vision, prefix, foresight, step_0..step_9, post, total.
     pub timings_ms: BTreeMap<String, f64>,
+    /// What the caller should know about this chunk (a camera the embodiment lists was missing).
+    pub warnings: Vec<String>,
 }
 
 /// One action chunk: raw actions [horizon × action_dim] plus the model-space chunk.

@@ -1,7 +1,7 @@
 //! Bad input to the policy (issue 5): each must give a clear error naming what is wrong and what
 //! was expected, before anything is computed.
 
-use internvla_model::vision::RgbImage;
+use internvla_model::policy::{ControlMode, RgbImage};
 use internvla_runtime::{Bundle, Embodiment, Noise, Observation, Policy, PolicyOptions};
 use std::path::{Path, PathBuf};
 
@@ -112,15 +112,15 @@ fn observation_errors() {
         p.infer_with(&obs(&[], ok_state.clone()), &Noise::Seed(0)),
         &["no camera view"],
     );
-    let mut o = obs(&["cam_high"], ok_state.clone());
-    o.control_mode = Some("torque".into());
-    assert_err(
-        p.infer_with(&o, &Noise::Seed(0)),
-        &[
-            "unknown control mode \"torque\"",
-            "joint, end_effector, vqa",
-        ],
-    );
+    // A control mode is parsed once, where it enters (CLI flag, embodiment, Python).
+    let mode: Result<ControlMode, _> = "torque".parse();
+    let msg = mode.expect_err("torque is no control mode").to_string();
+    for needle in [
+        "unknown control mode \"torque\"",
+        "joint, end_effector, vqa",
+    ] {
+        assert!(msg.contains(needle), "error lacks {needle:?}: {msg}");
+    }
     assert_err(
         p.infer_with(
             &obs(&["cam_high"], ok_state.clone()),

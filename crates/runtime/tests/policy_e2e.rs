@@ -2,8 +2,7 @@
 //! (`python/training/make_policy_fixtures.py`): raw camera frames and raw state in, raw actions
 //! out. Token ids and positions must be identical; pixels ≤ 1e-5; actions ≤ 1e-4 (f32).
 
-use internvla_model::policy::{ForesightMode, SamplerOptions, TimeSchedule};
-use internvla_model::vision::RgbImage;
+use internvla_model::policy::{ForesightMode, RgbImage, SamplerOptions, TimeSchedule};
 use internvla_runtime::{Bundle, Noise, Observation, Policy, PolicyOptions};
 use std::path::PathBuf;
 
@@ -126,7 +125,7 @@ fn run_case(case: &str, foresight: ForesightMode) {
         .collect();
     let d = max_abs(&pixels, &g.f32("pre.pixel_values"));
     assert!(d <= 1e-5, "{case}: pixel values |Δ| {d:.3e}");
-    let d = max_abs(&prepared.prompt_state, &g.f32("pre.state_normalized"));
+    let d = max_abs(&prepared.state, &g.f32("pre.state_normalized"));
     assert!(d <= 1e-6, "{case}: normalized state |Δ| {d:.3e}");
     let chunk = policy
         .infer_with(&obs, &Noise::Injected(g.f32("input.noise")))

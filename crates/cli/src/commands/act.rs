@@ -3,9 +3,10 @@
 
 use crate::io::{read_npy_f64, write_atomic};
 use anyhow::{bail, Context, Result};
-use internvla_model::policy::{ForesightMode, SamplerOptions, TimeSchedule};
-use internvla_model::vision::RgbImage;
-use internvla_model::weights::WeightDTypePolicy;
+use internvla_model::policy::{
+    A15Options, ControlMode, ForesightMode, RgbImage, SamplerOptions, TimeSchedule,
+    WeightDTypePolicy,
+};
 use internvla_model::Device;
 use internvla_runtime::{Bundle, Embodiment, Noise, Observation, Policy, PolicyOptions};
 use std::path::PathBuf;
@@ -60,8 +61,8 @@ pub struct Args {
     #[arg(long)]
     pub task: String,
     /// Control mode override (joint, end_effector, vqa).
-    #[arg(long)]
-    pub mode: Option<String>,
+    #[arg(long, value_parser = parse_mode)]
+    pub mode: Option<ControlMode>,
     /// Initial noise, float32/float64 .npy of shape [chunk, max_action_dim].
     #[arg(long, conflicts_with = "seed")]
     pub noise: Option<PathBuf>,
@@ -86,6 +87,10 @@ pub struct Args {
     /// Also write the JSON here (atomically).
     #[arg(long)]
     pub out: Option<PathBuf>,
+}
+
+fn parse_mode(s: &str) -> Result<ControlMode> {
+    Ok(s.parse()?)
 }
 
 fn parse_state(s: &str) -> Result<Vec<f32>> {
@@ -115,10 +120,13 @@ pub fn run(args: Args) -> Result<()> {
         .transpose()?;
     let bundle = Bundle::open(&args.bundle, args.vlm.as_deref())?;
     let options = PolicyOptions {
-        device: Device::parse(&args.device)?,
-        dtype: match args.precision {
-            PrecisionArg::F32 => WeightDTypePolicy::F32,
-            PrecisionArg::Bf16 => WeightDTypePolicy::KeepBf16Matrices,
+        model: A15Options {
+            device: Device::parse(&args.device)?,
+            dtype: match args.precision {
+                PrecisionArg::F32 => WeightDTypePolicy::F32,
+                PrecisionArg::Bf16 => WeightDTypePolicy::KeepBf16Matrices,
+            },
+            ..Default::default()
         },
         sampler: SamplerOptions {
             schedule: match args.schedule {
@@ -153,7 +161,7 @@ pub fn run(args: Args) -> Result<()> {
         views,
         state,
         task: args.task.clone(),
-        control_mode: args.mode.clone(),
+        control_mode: args.mode,
         stamp_ns: None,
     };
     let chunk = policy.infer_with(&obs, &noise)?;

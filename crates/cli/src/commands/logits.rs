@@ -115,7 +115,7 @@ pub fn run(args: Args) -> Result<()> {
         text_lm = Qwen35ForCausalLM::from_dir(&args.model, &device, options)
             .with_context(|| format!("loading {}", args.model.display()))?
             .0;
-        check_vocab(&ids, text_lm.model.config.vocab_size)?;
+        check_vocab(&ids, text_lm.model.config().vocab_size)?;
         let mut cache = text_lm.model.new_cache();
         let prefill = text_lm.forward_ids(&ids, Some(&mut cache), None)?;
         (&text_lm, ids, cache, prefill)
@@ -132,7 +132,7 @@ pub fn run(args: Args) -> Result<()> {
         let patches = images::load(&args.model, vlm.visual.config(), &opts)?;
         let ids = expand_image_pads(&ids, vlm.tokens.image_pad, &vlm.tokens_per_image(&patches))
             .context("laying out the image placeholders of --ids")?;
-        check_vocab(&ids, vlm.lm.model.config.vocab_size)?;
+        check_vocab(&ids, vlm.lm.model.config().vocab_size)?;
         let mut cache = vlm.lm.model.new_cache();
         let out = vlm.prefill(&ids, &patches, Some(&mut cache), None)?;
         extra.push((
@@ -151,7 +151,7 @@ pub fn run(args: Args) -> Result<()> {
         ));
         (&vlm.lm, ids, cache, out.logits)
     };
-    let vocab = lm.model.config.vocab_size;
+    let vocab = lm.model.config().vocab_size;
     let mut logits = prefill.to_vec_f32()?;
     let mut all_ids: Vec<u32> = ids.clone();
     for _ in 0..args.decode {

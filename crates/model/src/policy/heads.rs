@@ -19,7 +19,7 @@ pub struct ActionHeads {
     action_time_mlp_in: Linear,
     action_time_mlp_out: Linear,
     /// `learnable_tokens_in_proj(learnable_tokens)`: the foresight tokens, computed once at load.
-    pub foresight_tokens: Tensor,
+    foresight_tokens: Tensor,
     expert_hidden: usize,
     min_period: f64,
     max_period: f64,
@@ -42,6 +42,11 @@ impl ActionHeads {
             min_period: cfg.min_period,
             max_period: cfg.max_period,
         })
+    }
+
+    /// `learnable_tokens_in_proj(learnable_tokens)` [50, He]: the foresight tokens.
+    pub fn foresight_tokens(&self) -> &Tensor {
+        &self.foresight_tokens
     }
 
     /// te(t) [He]: sin block then cos block, in f64, cast to f32.

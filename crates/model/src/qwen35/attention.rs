@@ -10,6 +10,7 @@
 //! VLM's cached K/V with its own mask.
 
 use super::cache::HybridCache;
+use super::text::AttentionScope;
 use crate::config::TextModelConfig;
 use crate::nn::{Linear, RmsNorm};
 use crate::weights::WeightHandle;
@@ -104,13 +105,15 @@ impl GatedAttention {
         self.o_proj.forward(&out.mul(&gate.sigmoid()?)?)
     }
 
-    /// Causal self-attention of x [L, hidden] after the cached tokens of `layer` (if any).
+    /// Self-attention of x [L, hidden] after the cached tokens of `layer` (if any), the new
+    /// tokens' K/V appended to the cache; `scope` says which keys each query sees.
     pub fn forward(
         &self,
         x: &Tensor,
         cos: &Tensor,
         sin: &Tensor,
         cache: Option<(&mut HybridCache, usize)>,
+        scope: AttentionScope<'_>,
     ) -> Result<Tensor> {
         let AttentionInputs {
             query,
@@ -123,13 +126,7 @@ impl GatedAttention {
             Some((c, layer)) => c.append_kv(layer, key, value)?,
             None => (key, value),
         };
-        let offset = key.dim(0)? - len;
-        self.attend(
-            &query,
-            &key,
-            &value,
-            &gate,
-            AttentionMask::Causal { offset },
-        )
+        let mask = scope.mask(len, key.dim(0)?);
+        self.attend(&query, &key, &value, &gate, mask)
     }
 }

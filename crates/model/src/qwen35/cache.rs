@@ -44,6 +44,26 @@ impl HybridCache {
         }
     }
 
+    /// The cache a stack with the same layer types starts from when its tokens attend to this
+    /// one's (the A1.5 expert over the VLM prefix, official_model.md §3): the full-attention
+    /// layers' K/V (shared, not copied) and the token count; no Gated DeltaNet state, so those
+    /// layers start from zero.
+    pub fn attention_only(&self) -> HybridCache {
+        let layers = self
+            .layers
+            .iter()
+            .map(|layer| match layer {
+                Some(full @ LayerCache::Full { .. }) => Some(full.clone()),
+                _ => None,
+            })
+            .collect();
+        HybridCache {
+            layers,
+            seq_len: self.seq_len,
+            rope_delta: self.rope_delta,
+        }
+    }
+
     /// The next text position (seq_len + rope_delta).
     pub fn next_position(&self) -> i64 {
         self.seq_len as i64 + self.rope_delta

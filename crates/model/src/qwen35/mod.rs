@@ -7,19 +7,19 @@ mod attention;
 mod cache;
 mod gdn;
 mod mlp;
-mod rope;
+
 mod text;
 
 pub use attention::{AttentionInputs, GatedAttention};
 pub use cache::{HybridCache, LayerCache};
 pub use gdn::GatedDeltaNet;
 pub use mlp::Mlp;
-pub use rope::{MultimodalRope, Positions, RopeFrequencies};
-pub use text::{DecoderLayer, ForwardContext, Mixer, Qwen35TextModel, Taps, TextModelOptions};
+
+pub use text::{AttentionScope, DecoderLayer, ForwardContext, Qwen35TextModel, TextModelOptions};
 
 use crate::config::{Qwen35Config, TextModelConfig};
 use crate::weights::{LoadReport, SafetensorsStore, WeightDTypePolicy, WeightLoader};
-use crate::{Device, Error, Result, Tensor};
+use crate::{Device, Error, Positions, Result, Taps, Tensor};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -88,8 +88,8 @@ impl Qwen35ForCausalLM {
             // A tied checkpoint may still carry a copy of the head; it is not read.
             allow.push("lm_head.weight");
             model
-                .embed_tokens
-                .clone()
+                .embeddings()
+                .cloned()
                 .ok_or_else(|| Error::Msg("tied head without embeddings".into()))?
         } else {
             root.get("lm_head.weight", &[cfg.vocab_size, cfg.hidden_size])?
@@ -114,11 +114,7 @@ impl Qwen35ForCausalLM {
         let embeds = self.model.embed(ids)?;
         let start = cache.as_ref().map(|c| c.next_position()).unwrap_or(0);
         let positions = Positions::text(start, ids.len());
-        let mut ctx = ForwardContext {
-            positions: &positions,
-            cache,
-            taps,
-        };
+        let mut ctx = ForwardContext::causal(&positions, cache).with_taps(taps);
         let hidden = self.model.forward(&embeds, &mut ctx)?;
         let logits = self.logits(&hidden)?;
         if let Some(t) = ctx.taps.as_deref_mut() {

@@ -1,35 +1,20 @@
 //! The Qwen3.5 text stack (qwen35.md §5): embeddings → pre-norm decoder layers, each
 //! h += Mixer(RMSNorm_in(h)); h += MLP(RMSNorm_post(h)) with Mixer = Gated DeltaNet or gated full
 //! attention by `layer_types` → final zero-centered RMSNorm.
+//!
+//! One layer loop serves the language model and the A1.5 action expert (official_model.md §3):
+//! the expert is the same stack without embeddings, continuing a [`HybridCache`] that holds the
+//! VLM prefix's K/V, with the attention scope chosen by the [`ForwardContext`].
 
 use super::attention::GatedAttention;
 use super::cache::HybridCache;
 use super::gdn::GatedDeltaNet;
 use super::mlp::Mlp;
-use super::rope::{MultimodalRope, Positions, RopeFrequencies};
 use crate::config::{LayerType, TextModelConfig};
 use crate::nn::RmsNorm;
+use crate::rope::{MultimodalRope, Positions, RopeFrequencies};
 use crate::weights::WeightHandle;
-use crate::{DeltaRuleMode, Device, Result, Tensor};
-
-/// Named intermediate tensors (`embed`, `layer.3.mixer`, `layer.3`, `norm`, `logits`), kept
-/// when a caller asks, so a comparison can name the first layer that diverges.
-#[derive(Default, Debug)]
-pub struct Taps {
-    /// (name, tensor) in the order recorded.
-    pub entries: Vec<(String, Tensor)>,
-}
-
-impl Taps {
-    /// Records a tensor under a name.
-    pub fn record(&mut self, name: impl Into<String>, t: &Tensor) {
-        self.entries.push((name.into(), t.clone()));
-    }
-    /// The tensor recorded under `name`.
-    pub fn get(&self, name: &str) -> Option<&Tensor> {
-        self.entries.iter().find(|(n, _)| n == name).map(|(_, t)| t)
-    }
-}
+use crate::{AttentionMask, DeltaRuleMode, Device, Result, Taps, Tensor};
 
 /// Options of the text model's numerics.
 #[derive(Clone, Copy, Debug)]
@@ -49,6 +34,21 @@ impl Default for TextModelOptions {
     }
 }
 
+/// Which keys the new tokens' queries see in the full-attention layers: the cached ones (a
+/// prefix, if any) and some of the new ones.
+#[derive(Clone, Copy, Debug, Default)]
+pub enum AttentionScope<'a> {
+    /// The language model: every cached key, and the new keys up to the query's own.
+    #[default]
+    Causal,
+    /// Every cached and every new key (the expert's foresight or action block, which sees the
+    /// prefix and itself bidirectionally).
+    Full,
+    /// An explicit visibility [new, cached + new], 1 visible, 0 hidden (the official block-causal
+    /// suffix mask, where foresight rows do not see action rows).
+    Explicit(&'a Tensor),
+}
+
 /// Everything one forward call carries through the layers.
 pub struct ForwardContext<'a> {
     /// Position ids of the new tokens.
@@ -57,9 +57,33 @@ pub struct ForwardContext<'a> {
     pub cache: Option<&'a mut HybridCache>,
     /// Where to record intermediate tensors.
     pub taps: Option<&'a mut Taps>,
+    /// What the attention layers' queries see.
+    pub scope: AttentionScope<'a>,
 }
 
-impl ForwardContext<'_> {
+impl<'a> ForwardContext<'a> {
+    /// A causal pass (the language model's).
+    pub fn causal(positions: &'a Positions, cache: Option<&'a mut HybridCache>) -> Self {
+        ForwardContext {
+            positions,
+            cache,
+            taps: None,
+            scope: AttentionScope::Causal,
+        }
+    }
+
+    /// Records intermediate tensors into `taps`.
+    pub fn with_taps(mut self, taps: Option<&'a mut Taps>) -> Self {
+        self.taps = taps;
+        self
+    }
+
+    /// Sets what the attention layers see.
+    pub fn with_scope(mut self, scope: AttentionScope<'a>) -> Self {
+        self.scope = scope;
+        self
+    }
+
     fn tap(&mut self, name: impl FnOnce() -> String, t: &Tensor) {
         if let Some(taps) = self.taps.as_deref_mut() {
             taps.record(name(), t);
@@ -67,9 +91,22 @@ impl ForwardContext<'_> {
     }
 }
 
+impl<'a> AttentionScope<'a> {
+    /// The attention mask for `queries` new tokens over `keys` keys (cached + new).
+    pub(crate) fn mask(self, queries: usize, keys: usize) -> AttentionMask<'a> {
+        match self {
+            AttentionScope::Causal => AttentionMask::Causal {
+                offset: keys - queries,
+            },
+            AttentionScope::Full => AttentionMask::None,
+            AttentionScope::Explicit(visible) => AttentionMask::Visible(visible),
+        }
+    }
+}
+
 /// The token mixer of one layer.
 #[derive(Clone, Debug)]
-pub enum Mixer {
+enum Mixer {
     /// `linear_attn`.
     GatedDeltaNet(GatedDeltaNet),
     /// `self_attn`.
@@ -80,13 +117,13 @@ pub enum Mixer {
 #[derive(Clone, Debug)]
 pub struct DecoderLayer {
     /// `input_layernorm` (zero-centered).
-    pub input_layernorm: RmsNorm,
+    input_layernorm: RmsNorm,
     /// The mixer.
-    pub mixer: Mixer,
+    mixer: Mixer,
     /// `post_attention_layernorm` (zero-centered).
-    pub post_attention_layernorm: RmsNorm,
+    post_attention_layernorm: RmsNorm,
     /// `mlp`.
-    pub mlp: Mlp,
+    mlp: Mlp,
 }
 
 impl DecoderLayer {
@@ -114,7 +151,7 @@ impl DecoderLayer {
     }
 
     /// The MLP half: h + MLP(RMSNorm_post(h)).
-    pub fn mlp_residual(&self, h: &Tensor) -> Result<Tensor> {
+    fn mlp_residual(&self, h: &Tensor) -> Result<Tensor> {
         h.add(
             &self
                 .mlp
@@ -127,17 +164,17 @@ impl DecoderLayer {
 #[derive(Clone, Debug)]
 pub struct Qwen35TextModel {
     /// `embed_tokens.weight` [vocab, hidden], when the stack has embeddings.
-    pub embed_tokens: Option<Tensor>,
+    embed_tokens: Option<Tensor>,
     /// The decoder layers.
-    pub layers: Vec<DecoderLayer>,
+    layers: Vec<DecoderLayer>,
     /// Final `norm` (zero-centered).
-    pub norm: RmsNorm,
+    norm: RmsNorm,
     /// Rotary tables.
-    pub rope: MultimodalRope,
+    rope: MultimodalRope,
     /// The config it was built from.
-    pub config: TextModelConfig,
+    config: TextModelConfig,
     /// Numerics options.
-    pub options: TextModelOptions,
+    options: TextModelOptions,
     device: Device,
 }
 
@@ -182,6 +219,23 @@ impl Qwen35TextModel {
         self.device
     }
 
+    /// The config it was built from.
+    pub fn config(&self) -> &TextModelConfig {
+        &self.config
+    }
+
+    /// The embedding table [vocab, hidden], when the stack has one.
+    pub fn embeddings(&self) -> Option<&Tensor> {
+        self.embed_tokens.as_ref()
+    }
+
+    /// The same stack reading `embed` [vocab, hidden] as its embedding (a tied table loaded
+    /// under another name).
+    pub fn with_embeddings(mut self, embed: Tensor) -> Self {
+        self.embed_tokens = Some(embed);
+        self
+    }
+
     /// Embedding rows of `ids` [L, hidden]; ids are checked against the vocabulary.
     pub fn embed(&self, ids: &[u32]) -> Result<Tensor> {
         if ids.is_empty() {
@@ -215,9 +269,13 @@ impl Qwen35TextModel {
                     let slot = ctx.cache.as_deref_mut().and_then(|c| c.layers.get_mut(i));
                     gdn.forward(&x, slot, self.options.delta_rule)?
                 }
-                Mixer::Attention(attn) => {
-                    attn.forward(&x, &cos, &sin, ctx.cache.as_deref_mut().map(|c| (c, i)))?
-                }
+                Mixer::Attention(attn) => attn.forward(
+                    &x,
+                    &cos,
+                    &sin,
+                    ctx.cache.as_deref_mut().map(|c| (c, i)),
+                    ctx.scope,
+                )?,
             };
             ctx.tap(|| format!("layer.{i}.mixer"), &mixed);
             h = layer.mlp_residual(&h.add(&mixed)?)?;

@@ -7,19 +7,19 @@
 
 pub mod error;
 pub mod image;
+pub mod image_layout;
 pub mod preprocess;
-pub mod prompt;
 pub mod rope_index;
 pub mod tower;
 pub mod vlm;
 
 pub use error::{VisionError, VisionResult};
 pub use image::{FloatImage, PixelFormat, RgbImage};
+pub use image_layout::{expand_image_pads, ImageLayout, ImageTokenIds};
 pub use preprocess::{
     patchify, resize_with_pad, smart_resize, ImagePatches, Preprocessor, PreprocessorConfig,
     SizeConfig,
 };
-pub use prompt::{expand_image_pads, ImageLayout, ImageTokenIds};
 pub use rope_index::{rope_index, RopeIndex};
 pub use tower::VisionTower;
-pub use vlm::{MultimodalPrefill, Qwen35Vlm};
+pub use vlm::{multimodal_embeddings, MultimodalPrefill, MultimodalPrompt, Qwen35Vlm};

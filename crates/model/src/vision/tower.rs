@@ -13,9 +13,8 @@
 
 use crate::config::Qwen35VisionConfig;
 use crate::nn::{LayerNorm, Linear};
-use crate::qwen35::{RopeFrequencies, Taps};
 use crate::weights::WeightHandle;
-use crate::{AttentionMask, Device, Error, Result, Tensor};
+use crate::{AttentionMask, Device, Error, Result, RopeFrequencies, Taps, Tensor};
 
 const LAYER_NORM_EPS: f32 = 1e-6;
 

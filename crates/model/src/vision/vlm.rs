@@ -7,16 +7,14 @@
 //! 4. 3-row mRoPE positions from `get_rope_index`; the rope delta goes into the cache for decoding
 //! 5. the text stack and the LM head
 
+use super::image_layout::{ImageLayout, ImageTokenIds};
 use super::preprocess::ImagePatches;
-use super::prompt::{ImageLayout, ImageTokenIds};
 use super::rope_index::{rope_index, RopeIndex};
 use super::tower::VisionTower;
 use crate::config::Qwen35Config;
-use crate::qwen35::{
-    ForwardContext, HybridCache, LoadOptions, Positions, Qwen35ForCausalLM, Qwen35TextModel, Taps,
-};
+use crate::qwen35::{ForwardContext, HybridCache, LoadOptions, Qwen35ForCausalLM, Qwen35TextModel};
 use crate::weights::{LoadReport, SafetensorsStore, WeightLoader};
-use crate::{Device, Error, Result, Tensor};
+use crate::{Device, Error, Positions, Result, Taps, Tensor};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -93,8 +91,8 @@ impl Qwen35Vlm {
         let lm_head = if text_cfg.tie_word_embeddings {
             allow.push("lm_head.weight");
             model
-                .embed_tokens
-                .clone()
+                .embeddings()
+                .cloned()
                 .ok_or_else(|| Error::Msg("tied head without embeddings".into()))?
         } else {
             root.get(
@@ -128,8 +126,8 @@ impl Qwen35Vlm {
     }
 
     /// Runs a prompt whose image blocks are laid out for `images` (see
-    /// [`super::prompt::expand_image_pads`]). With a cache, it must be empty; it is filled and
-    /// gets the rope delta, so decode steps continue at `seq_len + rope_delta`.
+    /// [`super::image_layout::expand_image_pads`]). With a cache, it must be empty; it is filled
+    /// and gets the rope delta, so decode steps continue at `seq_len + rope_delta`.
     /// Taps: the vision ones, then `embed`, `layer.N.mixer`, `layer.N`, `norm`, `logits`.
     pub fn prefill(
         &self,
@@ -138,8 +136,6 @@ impl Qwen35Vlm {
         mut cache: Option<&mut HybridCache>,
         mut taps: Option<&mut Taps>,
     ) -> Result<MultimodalPrefill> {
-        let vision = self.visual.config();
-        let merge = vision.spatial_merge_size;
         if let Some(c) = cache.as_deref() {
             if c.seq_len != 0 {
                 return Err(Error::Input(format!(
@@ -148,8 +144,64 @@ impl Qwen35Vlm {
                 )));
             }
         }
+        // 1., 4. layout and mRoPE positions.
+        let prompt = MultimodalPrompt::scan(ids, self.tokens, images, &self.visual)?;
+        // 2.-3. tower, then scatter into the pad rows.
+        let embeds = multimodal_embeddings(
+            &self.lm.model,
+            &self.visual,
+            &prompt.ids,
+            &prompt.layout,
+            images,
+            taps.as_deref_mut(),
+        )?;
+        // 5. text stack + head.
+        let mut ctx = ForwardContext::causal(&prompt.positions, cache.as_deref_mut())
+            .with_taps(taps.as_deref_mut());
+        let hidden = self.lm.model.forward(&embeds, &mut ctx)?;
+        let logits = self.lm.logits(&hidden)?;
+        if let Some(t) = taps {
+            t.record("logits", &logits);
+        }
+        if let Some(c) = cache {
+            c.rope_delta = prompt.rope_delta;
+        }
+        Ok(MultimodalPrefill {
+            logits,
+            rope: RopeIndex {
+                positions: [prompt.positions.t, prompt.positions.h, prompt.positions.w],
+                rope_delta: prompt.rope_delta,
+            },
+        })
+    }
+}
+
+/// A prompt's token ids with where its images go: one `<|vision_start|>` n×`<|image_pad|>`
+/// `<|vision_end|>` block per image (n = its merged token count) and the 3-row mRoPE positions
+/// (`get_rope_index`).
+#[derive(Clone, Debug)]
+pub struct MultimodalPrompt {
+    /// Token ids, image pads expanded.
+    pub ids: Vec<u32>,
+    /// Where each image's pad rows are.
+    pub layout: ImageLayout,
+    /// 3-row mRoPE positions.
+    pub positions: Positions,
+    /// max(position) + 1 − len: where decoding continues.
+    pub rope_delta: i64,
+}
+
+impl MultimodalPrompt {
+    /// Checks `ids` against `images` (patch width, block sizes) and computes the positions.
+    pub fn scan(
+        ids: &[u32],
+        tokens: ImageTokenIds,
+        images: &[ImagePatches],
+        visual: &VisionTower,
+    ) -> Result<Self> {
+        let vision = visual.config();
         for img in images {
-            if img.patch_dim != self.visual.patch_dim()
+            if img.patch_dim != visual.patch_dim()
                 || img.pixel_values.len() != img.rows() * img.patch_dim
             {
                 return Err(Error::Input(format!(
@@ -157,51 +209,54 @@ impl Qwen35Vlm {
                     img.label,
                     img.patch_dim,
                     img.grid_thw,
-                    self.visual.patch_dim(),
+                    visual.patch_dim(),
                     vision.temporal_patch_size,
                     vision.patch_size
                 )));
             }
         }
-        // 1. layout: one block per image, n pads each.
+        let merge = vision.spatial_merge_size;
         let grids: Vec<[usize; 3]> = images.iter().map(|i| i.grid_thw).collect();
         let labels: Vec<&str> = images.iter().map(|i| i.label.as_str()).collect();
-        let layout = ImageLayout::scan(ids, self.tokens, &grids, &labels, merge)?;
-        // 2.-3. tower, then scatter into the pad rows.
-        let mut embeds = self.lm.model.embed(ids)?;
-        if !images.is_empty() {
-            let rows: usize = images.iter().map(|i| i.rows()).sum();
-            let pixels: Vec<f32> = images
-                .iter()
-                .flat_map(|i| i.pixel_values.iter().copied())
-                .collect();
-            let pixels = Tensor::from_f32(
-                pixels,
-                [rows, self.visual.patch_dim()],
-                &self.lm.model.device(),
-            )?;
-            let features = self.visual.forward(&pixels, &grids, taps.as_deref_mut())?;
-            let pad_rows: Vec<usize> = layout.blocks.iter().flat_map(|&(s, n)| s..s + n).collect();
-            embeds = embeds.scatter_rows(&pad_rows, &features)?;
-        }
-        // 4. mRoPE positions.
-        let rope = rope_index(ids, self.tokens.image_pad, &grids, merge)?;
-        let [t, h, w] = rope.positions.clone();
-        let positions = Positions { t, h, w };
-        // 5. text stack + head.
-        let mut ctx = ForwardContext {
-            positions: &positions,
-            cache: cache.as_deref_mut(),
-            taps: taps.as_deref_mut(),
-        };
-        let hidden = self.lm.model.forward(&embeds, &mut ctx)?;
-        let logits = self.lm.logits(&hidden)?;
-        if let Some(t) = taps {
-            t.record("logits", &logits);
-        }
-        if let Some(c) = cache {
-            c.rope_delta = rope.rope_delta;
-        }
-        Ok(MultimodalPrefill { logits, rope })
+        let layout = ImageLayout::scan(ids, tokens, &grids, &labels, merge)?;
+        let rope = rope_index(ids, tokens.image_pad, &grids, merge)?;
+        let [t, h, w] = rope.positions;
+        Ok(MultimodalPrompt {
+            ids: ids.to_vec(),
+            layout,
+            positions: Positions { t, h, w },
+            rope_delta: rope.rope_delta,
+        })
     }
+}
+
+/// The input embeddings of a multimodal prompt (qwen35.md §7.3): the token embeddings with each
+/// image's pad rows replaced, in order, by the vision tower's merger outputs for it. Shared by
+/// [`Qwen35Vlm::prefill`] and the A1.5 policy prefix.
+pub fn multimodal_embeddings(
+    text: &Qwen35TextModel,
+    visual: &VisionTower,
+    ids: &[u32],
+    layout: &ImageLayout,
+    images: &[ImagePatches],
+    taps: Option<&mut Taps>,
+) -> Result<Tensor> {
+    let embeds = text.embed(ids)?;
+    if images.is_empty() {
+        return Ok(embeds);
+    }
+    let rows: usize = images.iter().map(|i| i.rows()).sum();
+    let mut pixels = Vec::with_capacity(rows * visual.patch_dim());
+    for image in images {
+        pixels.extend_from_slice(&image.pixel_values);
+    }
+    let pixels = Tensor::from_f32(pixels, [rows, visual.patch_dim()], &text.device())?;
+    let grids: Vec<[usize; 3]> = images.iter().map(|i| i.grid_thw).collect();
+    let features = visual.forward(&pixels, &grids, taps)?;
+    let pad_rows: Vec<usize> = layout
+        .blocks
+        .iter()
+        .flat_map(|&(start, n)| start..start + n)
+        .collect();
+    embeds.scatter_rows(&pad_rows, &features)
 }
