@@ -34,8 +34,8 @@ pub struct Bundle {
     pub hash: String,
 }
 
-fn bundle_err(path: &Path, msg: impl Into<String>) -> RuntimeError {
-    RuntimeError::Bundle {
+fn not_found(path: &Path, msg: impl Into<String>) -> RuntimeError {
+    RuntimeError::NotFound {
         path: path.display().to_string(),
         msg: msg.into(),
     }
@@ -51,11 +51,11 @@ impl Bundle {
     pub fn open(dir: impl AsRef<Path>, vlm_dir: Option<&Path>) -> Result<Self> {
         let dir = dir.as_ref().to_path_buf();
         if !dir.is_dir() {
-            return Err(bundle_err(&dir, "not a directory"));
+            return Err(not_found(&dir, "not a directory"));
         }
         let config_path = dir.join("config.json");
         if !config_path.is_file() {
-            return Err(bundle_err(
+            return Err(not_found(
                 &dir,
                 "no config.json (the policy config with \"type\": \"internvla_a1_5\")",
             ));
@@ -65,7 +65,7 @@ impl Bundle {
         let vlm = VlmAssets::open(&vlm_dir)?;
         let stats_path = dir.join("stats.json");
         if !stats_path.is_file() {
-            return Err(bundle_err(
+            return Err(not_found(
                 &dir,
                 "no stats.json (normalization statistics per robot)",
             ));
@@ -80,7 +80,7 @@ impl Bundle {
         };
         let weights = dir.join("model.safetensors");
         if !weights.is_file() {
-            return Err(bundle_err(&dir, "no model.safetensors"));
+            return Err(not_found(&dir, "no model.safetensors"));
         }
         let weights_path = weights;
         let weights = PolicyWeights::open(&weights_path)?;
@@ -142,7 +142,7 @@ impl Bundle {
                             .into(),
                     );
                 }
-                return Err(bundle_err(
+                return Err(not_found(
                     &c,
                     format!("VLM asset directory lacks {}", what.join(", ")),
                 ));
@@ -150,7 +150,7 @@ impl Bundle {
             tried.push(c);
         }
         let list: Vec<String> = tried.iter().map(|p| p.display().to_string()).collect();
-        Err(bundle_err(
+        Err(not_found(
             dir,
             format!(
                 "VLM assets (Qwen3.5 config.json, tokenizer.json, chat template, preprocessor_config.json) not found; looked in {}; pass the directory with --vlm",

@@ -27,6 +27,14 @@ pub enum RuntimeError {
         /// What is wrong.
         msg: String,
     },
+    /// A bundle file or directory that does not exist.
+    #[error("bundle {path}: {msg}")]
+    NotFound {
+        /// The bundle directory or file.
+        path: String,
+        /// What is missing.
+        msg: String,
+    },
     /// An embodiment file that is malformed or inconsistent.
     #[error("embodiment {origin}: {msg}")]
     Embodiment {

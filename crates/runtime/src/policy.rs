@@ -15,7 +15,7 @@ use crate::error::{Result, RuntimeError};
 use crate::observation::{ActionChunk, ChunkHeader, Noise, Observation};
 use crate::state_action_map::StateActionMap;
 use internvla_model::policy::{
-    seeded_noise, A15Options, A15Policy, PolicyInputs, SamplerOptions, View, MAX_VIEWS,
+    seeded_noise, A15Options, A15Policy, PolicyInputs, SamplerOptions, Taps, View, MAX_VIEWS,
 };
 use internvla_model::Tensor;
 use std::collections::{BTreeMap, BTreeSet};
@@ -181,6 +181,17 @@ impl Policy {
 
     /// One control step with the given noise.
     pub fn infer_with(&self, obs: &Observation, noise: &Noise) -> Result<ActionChunk> {
+        self.infer_with_taps(obs, noise, None)
+    }
+
+    /// [`Policy::infer_with`] recording the model's named intermediates (see
+    /// [`A15Policy::sample_with_taps`]) for validation against a reference.
+    pub fn infer_with_taps(
+        &self,
+        obs: &Observation,
+        noise: &Noise,
+        taps: Option<&mut Taps>,
+    ) -> Result<ActionChunk> {
         let total = Instant::now();
         let device = self.model.device();
         let (chunk, width) = (self.horizon(), self.model_action_dim());
@@ -208,7 +219,9 @@ impl Policy {
         let warnings = self.missing_cameras(obs);
         self.warn_once(&warnings);
         // 2. The model.
-        let (actions_model, stages) = self.model.sample(&inputs, &noise, &self.options.sampler)?;
+        let (actions_model, stages) =
+            self.model
+                .sample_with_taps(&inputs, &noise, &self.options.sampler, taps)?;
         let actions_model = actions_model.to_vec_f32()?;
         // 3. Back to the robot's space.
         let clock = Instant::now();

@@ -28,6 +28,36 @@ pub struct FeatureStats {
     pub q99: Option<Vec<f64>>,
 }
 
+impl FeatureStats {
+    /// The names of the statistics present, in the file's order (`mean`, `std`, `min`, `max`,
+    /// `q01`, `q99`).
+    pub fn available(&self) -> Vec<&'static str> {
+        self.fields()
+            .into_iter()
+            .filter_map(|(name, v)| v.map(|_| name))
+            .collect()
+    }
+
+    /// Width of the feature: the length of its first statistic present (0 when none is).
+    pub fn width(&self) -> usize {
+        self.fields()
+            .into_iter()
+            .find_map(|(_, v)| v.map(Vec::len))
+            .unwrap_or(0)
+    }
+
+    fn fields(&self) -> [(&'static str, Option<&Vec<f64>>); 6] {
+        [
+            ("mean", self.mean.as_ref()),
+            ("std", self.std.as_ref()),
+            ("min", self.min.as_ref()),
+            ("max", self.max.as_ref()),
+            ("q01", self.q01.as_ref()),
+            ("q99", self.q99.as_ref()),
+        ]
+    }
+}
+
 /// All robots' statistics.
 #[derive(Clone, Debug, Default)]
 pub struct Stats {
@@ -76,14 +106,24 @@ impl Stats {
         self.robots.keys().map(String::as_str).collect()
     }
 
+    /// The features of one robot by key (sorted by key), or an error listing the robots the file
+    /// has.
+    pub fn features(&self, robot: &str) -> Result<&BTreeMap<String, FeatureStats>> {
+        self.robots.get(robot).ok_or_else(|| {
+            RuntimeError::Stats(if self.robots.is_empty() {
+                format!("no statistics for robot \"{robot}\"; the file has no robots")
+            } else {
+                format!(
+                    "no statistics for robot \"{robot}\"; the file has: {}",
+                    self.robots().join(", ")
+                )
+            })
+        })
+    }
+
     /// The features of `robot` concatenated in order (e.g. split A1 keys), as one block.
     pub fn concat(&self, robot: &str, features: &[String]) -> Result<FeatureStats> {
-        let r = self.robots.get(robot).ok_or_else(|| {
-            RuntimeError::Stats(format!(
-                "no statistics for robot \"{robot}\"; the file has: {}",
-                self.robots().join(", ")
-            ))
-        })?;
+        let r = self.features(robot)?;
         let mut out = FeatureStats::default();
         for f in features {
             let fs = r.get(f).ok_or_else(|| {

@@ -31,3 +31,4 @@ pub use sampler::{seeded_noise, step_times, ForesightMode, SamplerOptions, TimeS
 
 pub use crate::vision::{ImagePatches, PreprocessorConfig, RgbImage};
 pub use crate::weights::{LoadReport, WeightDTypePolicy};
+pub use crate::Taps;

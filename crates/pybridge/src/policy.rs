@@ -1,0 +1,335 @@
+//! `internvla.Policy` and `internvla.ActionChunk`: the runtime's [`Policy`](RtPolicy) from
+//! Python. `infer` runs exactly the path the CLI, replay and service run.
+
+use crate::arrays::{float_array, rgb_image, to_numpy_f32, to_numpy_i64};
+use crate::errors::{raise, runtime, Kind};
+use internvla_model::policy::{
+    A15Options, ForesightMode, RgbImage, SamplerOptions, Taps, TimeSchedule, WeightDTypePolicy,
+};
+use internvla_model::{Device, Tensor};
+use internvla_runtime::{
+    Bundle, Embodiment, Noise, Observation, Policy as RtPolicy, PolicyOptions,
+};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+use std::path::PathBuf;
+
+/// A loaded InternVLA-A1.5 policy (bundle weights, tokenizer, embodiment). Thread-safe: Python
+/// threads may call `infer` on one policy concurrently; the GIL is released while it runs.
+#[pyclass(frozen, module = "internvla")]
+pub struct Policy {
+    inner: RtPolicy,
+    bundle_dir: PathBuf,
+}
+
+/// One action chunk: `actions` [horizon, D] float32 in the robot's space (post-processed),
+/// `actions_model` [horizon, 32] normalized model output, `header` a dict (sequence,
+/// observation_stamp_ns, dt, horizon, bundle_hash, timings_ms, warnings).
+#[pyclass(frozen, module = "internvla")]
+pub struct ActionChunk {
+    #[pyo3(get)]
+    actions: Py<PyAny>,
+    #[pyo3(get)]
+    actions_model: Py<PyAny>,
+    #[pyo3(get)]
+    header: Py<PyAny>,
+}
+
+#[pymethods]
+impl ActionChunk {
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        let shape = self.actions.bind(py).getattr("shape")?.repr()?.to_string();
+        let seq = self
+            .header
+            .bind(py)
+            .get_item("sequence")?
+            .repr()?
+            .to_string();
+        Ok(format!("ActionChunk(actions{shape}, sequence={seq})"))
+    }
+}
+
+fn option<'a>(what: &str, value: &str, known: &[&'a str]) -> PyResult<usize> {
+    known.iter().position(|k| *k == value).ok_or_else(|| {
+        raise(
+            Kind::Input,
+            format!("{what}=\"{value}\" is not one of {}", known.join(", ")),
+        )
+    })
+}
+
+/// The observation of one call: images by camera name, raw state, task.
+fn observation(
+    images: &Bound<'_, PyDict>,
+    state: &Bound<'_, PyAny>,
+    task: &str,
+    stamp_ns: Option<u64>,
+) -> PyResult<Observation> {
+    let mut views = Vec::with_capacity(images.len());
+    for (name, image) in images.iter() {
+        let name: String = name.extract().map_err(|_| {
+            raise(
+                Kind::InputType,
+                "images must map camera names (str) to arrays",
+            )
+        })?;
+        let what = format!("images[\"{name}\"]");
+        let (h, w, data) = rgb_image(&image, &what)?;
+        let frame = RgbImage::new(name.clone(), h, w, data).map_err(crate::errors::vision)?;
+        views.push((name, frame));
+    }
+    let (_, state) = float_array(state, "state", 1)?;
+    Ok(Observation {
+        views,
+        state,
+        task: task.to_string(),
+        control_mode: None,
+        stamp_ns,
+    })
+}
+
+fn noise_arg(
+    policy: &RtPolicy,
+    noise: Option<&Bound<'_, PyAny>>,
+    seed: Option<u64>,
+) -> PyResult<Option<Noise>> {
+    match (noise, seed) {
+        (Some(_), Some(_)) => Err(raise(Kind::Input, "give noise or seed, not both")),
+        (Some(n), None) => {
+            let (shape, values) = float_array(n, "noise", 2)?;
+            let want = [policy.horizon(), policy.model_action_dim()];
+            if shape != want {
+                return Err(raise(
+                    Kind::Input,
+                    format!("noise must be {want:?}, got shape {shape:?}"),
+                ));
+            }
+            Ok(Some(Noise::Injected(values)))
+        }
+        (None, Some(s)) => Ok(Some(Noise::Seed(s))),
+        (None, None) => Ok(None),
+    }
+}
+
+fn tensor_to_numpy<'py>(py: Python<'py>, t: &Tensor) -> PyResult<Bound<'py, PyAny>> {
+    let data = t.to_vec_f32().map_err(crate::errors::model)?;
+    to_numpy_f32(py, data, t.dims())
+}
+
+impl Policy {
+    fn chunk(
+        &self,
+        py: Python<'_>,
+        chunk: internvla_runtime::ActionChunk,
+    ) -> PyResult<ActionChunk> {
+        let horizon = chunk.header.horizon;
+        let header_json = serde_json::to_string(&chunk.header)
+            .map_err(|e| raise(Kind::Model, format!("chunk header: {e}")))?;
+        let header = py.import("json")?.call_method1("loads", (header_json,))?;
+        Ok(ActionChunk {
+            actions: to_numpy_f32(py, chunk.actions, &[horizon, chunk.action_dim])?.unbind(),
+            actions_model: to_numpy_f32(
+                py,
+                chunk.actions_model,
+                &[horizon, chunk.model_action_dim],
+            )?
+            .unbind(),
+            header: header.unbind(),
+        })
+    }
+}
+
+#[pymethods]
+impl Policy {
+    /// Loads a policy bundle (config.json, model.safetensors, stats.json, VLM assets in `vlm/` or
+    /// `vlm=`, embodiment.toml or `embodiment=`). precision: "f32" or "bf16" (bf16-stored
+    /// matrices, f32 compute); schedule: "accumulated" or "exact"; foresight: "cached" or
+    /// "recompute"; device: "cpu" or "wgpu".
+    #[staticmethod]
+    #[pyo3(signature = (bundle, *, vlm=None, embodiment=None, precision="f32", schedule="accumulated", foresight="cached", device="cpu"))]
+    #[allow(clippy::too_many_arguments)]
+    fn load(
+        py: Python<'_>,
+        bundle: PathBuf,
+        vlm: Option<PathBuf>,
+        embodiment: Option<PathBuf>,
+        precision: &str,
+        schedule: &str,
+        foresight: &str,
+        device: &str,
+    ) -> PyResult<Policy> {
+        let dtype = [WeightDTypePolicy::F32, WeightDTypePolicy::KeepBf16Matrices]
+            [option("precision", precision, &["f32", "bf16"])?];
+        let schedule = [TimeSchedule::Accumulated, TimeSchedule::Exact]
+            [option("schedule", schedule, &["accumulated", "exact"])?];
+        let foresight = [ForesightMode::Cached, ForesightMode::Recompute]
+            [option("foresight", foresight, &["cached", "recompute"])?];
+        let device = Device::parse(device).map_err(crate::errors::model)?;
+        let inner = py
+            .detach(|| {
+                let embodiment = embodiment
+                    .as_deref()
+                    .map(Embodiment::from_path)
+                    .transpose()?;
+                let bundle = Bundle::open(&bundle, vlm.as_deref())?;
+                let options = PolicyOptions {
+                    model: A15Options {
+                        device,
+                        dtype,
+                        ..Default::default()
+                    },
+                    sampler: SamplerOptions {
+                        schedule,
+                        foresight,
+                    },
+                    embodiment,
+                    control_hz: None,
+                };
+                RtPolicy::load(&bundle, options)
+            })
+            .map_err(runtime)?;
+        Ok(Policy {
+            inner,
+            bundle_dir: bundle,
+        })
+    }
+
+    /// One action chunk. `images`: camera name → uint8 [H, W, 3] RGB (any subset of the
+    /// embodiment's cameras); `state`: the raw robot state, 1-D float; `noise`: [50, 32] float
+    /// initial noise, or `seed` (same seed, same chunk); with neither, the seed is the chunk's
+    /// sequence number. `stamp_ns` is copied into the header.
+    #[pyo3(signature = (images, state, task, *, noise=None, seed=None, stamp_ns=None))]
+    fn infer(
+        &self,
+        py: Python<'_>,
+        images: &Bound<'_, PyDict>,
+        state: &Bound<'_, PyAny>,
+        task: &str,
+        noise: Option<&Bound<'_, PyAny>>,
+        seed: Option<u64>,
+        stamp_ns: Option<u64>,
+    ) -> PyResult<ActionChunk> {
+        let obs = observation(images, state, task, stamp_ns)?;
+        let noise = noise_arg(&self.inner, noise, seed)?;
+        let chunk = py
+            .detach(|| match &noise {
+                Some(n) => self.inner.infer_with(&obs, n),
+                None => self.inner.infer(&obs),
+            })
+            .map_err(runtime)?;
+        self.chunk(py, chunk)
+    }
+
+    /// What the model sees of one observation: `ids` (int64 [L]), `pixel_values` (one float32
+    /// [rows, patch_dim] per view, slot order), `grid_thw`, `positions` (int64 [3, L]),
+    /// `image_blocks` ((start, length) of each view's pad run), `state` (the normalized, padded
+    /// state the bins were made from), `slots`.
+    fn prepare<'py>(
+        &self,
+        py: Python<'py>,
+        images: &Bound<'py, PyDict>,
+        state: &Bound<'py, PyAny>,
+        task: &str,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let obs = observation(images, state, task, None)?;
+        let inputs = py.detach(|| self.inner.prepare(&obs)).map_err(runtime)?;
+        let out = PyDict::new(py);
+        let n = inputs.ids.len();
+        let ids: Vec<i64> = inputs.ids.iter().map(|&i| i64::from(i)).collect();
+        out.set_item("ids", to_numpy_i64(py, ids, &[n])?)?;
+        let pixels = PyList::empty(py);
+        let grids = PyList::empty(py);
+        for p in inputs.patches {
+            grids.append(p.grid_thw.to_vec())?;
+            let rows = p.rows();
+            pixels.append(to_numpy_f32(py, p.pixel_values, &[rows, p.patch_dim])?)?;
+        }
+        out.set_item("pixel_values", pixels)?;
+        out.set_item("grid_thw", grids)?;
+        let positions = inputs.positions;
+        let pos = [positions.t, positions.h, positions.w].concat();
+        out.set_item("positions", to_numpy_i64(py, pos, &[3, n])?)?;
+        out.set_item("image_blocks", inputs.layout.blocks)?;
+        let width = inputs.state.len();
+        out.set_item("state", to_numpy_f32(py, inputs.state, &[width])?)?;
+        out.set_item("slots", inputs.slots)?;
+        Ok(out)
+    }
+
+    /// Named intermediates of one step, as float32 arrays: `vision.*` (tower), `layer.N` and
+    /// `norm` (VLM prefix), `prefix.kv.N.key` / `.value` ([P, kv_heads, head_dim] per
+    /// full-attention layer), `suffix.foresight`, and per step k `step.k.t`, `step.k.x`,
+    /// `step.k.time_embedding`, `step.k.action_tokens` (the suffix embedding), `step.k.velocity`;
+    /// plus `actions.model` and `actions.output`.
+    #[pyo3(signature = (images, state, task, *, noise=None, seed=None))]
+    fn taps<'py>(
+        &self,
+        py: Python<'py>,
+        images: &Bound<'py, PyDict>,
+        state: &Bound<'py, PyAny>,
+        task: &str,
+        noise: Option<&Bound<'py, PyAny>>,
+        seed: Option<u64>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let obs = observation(images, state, task, None)?;
+        let noise = noise_arg(&self.inner, noise, seed)?.unwrap_or(Noise::Seed(0));
+        let mut taps = Taps::default();
+        let chunk = py
+            .detach(|| self.inner.infer_with_taps(&obs, &noise, Some(&mut taps)))
+            .map_err(runtime)?;
+        let out = PyDict::new(py);
+        for (name, tensor) in &taps.entries {
+            out.set_item(name, tensor_to_numpy(py, tensor)?)?;
+        }
+        let h = chunk.header.horizon;
+        out.set_item(
+            "actions.model",
+            to_numpy_f32(py, chunk.actions_model, &[h, chunk.model_action_dim])?,
+        )?;
+        out.set_item(
+            "actions.output",
+            to_numpy_f32(py, chunk.actions, &[h, chunk.action_dim])?,
+        )?;
+        Ok(out)
+    }
+
+    /// Raw state width the policy expects.
+    #[getter]
+    fn state_dim(&self) -> usize {
+        self.inner.state_dim()
+    }
+
+    /// Raw action width it returns.
+    #[getter]
+    fn action_dim(&self) -> usize {
+        self.inner.action_dim()
+    }
+
+    /// Actions per chunk.
+    #[getter]
+    fn horizon(&self) -> usize {
+        self.inner.horizon()
+    }
+
+    /// The embodiment's camera names, in slot order.
+    #[getter]
+    fn cameras(&self) -> Vec<String> {
+        self.inner.embodiment().cameras.clone()
+    }
+
+    /// Identifies the weights (as in every chunk header).
+    #[getter]
+    fn bundle_hash(&self) -> String {
+        self.inner.bundle_hash().to_string()
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Policy({}, embodiment={}, state_dim={}, action_dim={})",
+            self.bundle_dir.display(),
+            self.inner.embodiment().name,
+            self.inner.state_dim(),
+            self.inner.action_dim()
+        )
+    }
+}
