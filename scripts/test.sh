@@ -10,10 +10,17 @@ echo "== python reference environment"
 scripts/setup-python.sh
 export INTERNVLA_PYTHON="$INTERNVLA_VENV/bin/python"
 
+echo "== cargo fmt --check, clippy -D warnings"
+cargo fmt --all --check
+cargo clippy --workspace --all-targets --locked -- -D warnings
+
 echo "== cargo test (workspace)"
 cargo test --workspace --locked
 
-echo "== python tests (Rust vs transformers)"
+echo "== python module (pip install ./crates/pybridge into a fresh venv, its tests)"
+scripts/test-pybridge.sh
+
+echo "== python tests (Rust CLI and module vs transformers / the PyTorch reference)"
 export INTERNVLA_BIN="$root/target/debug/internvla"
 cargo build -p internvla-cli --locked
 "$INTERNVLA_PYTHON" -m pytest python/training/tests -q

@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The Python module as a user gets it: `pip install ./crates/pybridge` into a fresh venv (maturin
+# from PyPI through pip's build isolation, the workspace's target dir), then its pytest suite run
+# against the installed package, from outside the source tree.
+# INTERNVLA_PIP_PROFILE=release builds the optimised wheel a user gets; CI uses the dev profile,
+# whose dependencies are already optimised and built by `cargo test`.
+set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
+venv="${INTERNVLA_MODULE_VENV:-$root/.venv-module}"
+profile="${INTERNVLA_PIP_PROFILE:-dev}"
+python3 -m venv --clear "$venv"
+"$venv/bin/python" -m pip install -q --upgrade pip
+"$venv/bin/python" -m pip install -q numpy==2.4.6 pytest==9.2.0 pillow==13.0.0
+MATURIN_PEP517_ARGS="--profile $profile" "$venv/bin/python" -m pip install -q "$root/crates/pybridge"
+# The reference environment gets the same module, for `python -m internvla_training validate`.
+if [ -x "${INTERNVLA_PYTHON:-}" ]; then
+  MATURIN_PEP517_ARGS="--profile $profile" "$INTERNVLA_PYTHON" -m pip install -q "$root/crates/pybridge"
+fi
+cd "$(mktemp -d)"
+"$venv/bin/python" -c "import internvla, sys; assert 'site-packages' in internvla.__file__, internvla.__file__; print('internvla', internvla.__version__, 'from', internvla.__file__)"
+"$venv/bin/python" -m pytest "$root/crates/pybridge/tests" -q
