@@ -8,9 +8,8 @@ mod common;
 
 use criterion::Criterion;
 use internvla_model::config::{Qwen35Config, TextModelConfig};
-use internvla_model::qwen35::{
-    GatedAttention, GatedDeltaNet, MultimodalRope, Positions, RopeFrequencies,
-};
+use internvla_model::qwen35::{AttentionScope, GatedAttention, GatedDeltaNet};
+use internvla_model::rope::{MultimodalRope, Positions, RopeFrequencies};
 use internvla_model::weights::{synthetic, WeightDTypePolicy};
 use internvla_model::{DeltaRuleMode, Device, Tensor};
 
@@ -145,7 +144,10 @@ fn main() {
     let flops =
         2.0 * (t * 2048 * (4096 + 512 + 512 + 2048)) as f64 + 4.0 * (t * t * 8 * 256) as f64 / 2.0;
     common::bench(&mut c, "attn_layer", &format!("T{t}"), flops, || {
-        std::hint::black_box(attn.forward(&x, &cos, &sin, None).expect("attention layer"));
+        std::hint::black_box(
+            attn.forward(&x, &cos, &sin, None, AttentionScope::Causal)
+                .expect("attention layer"),
+        );
     });
     c.final_summary();
 

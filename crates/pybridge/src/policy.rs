@@ -49,7 +49,7 @@ impl ActionChunk {
     }
 }
 
-fn option<'a>(what: &str, value: &str, known: &[&'a str]) -> PyResult<usize> {
+fn option(what: &str, value: &str, known: &[&str]) -> PyResult<usize> {
     known.iter().position(|k| *k == value).ok_or_else(|| {
         raise(
             Kind::Input,
@@ -199,6 +199,7 @@ impl Policy {
     /// initial noise, or `seed` (same seed, same chunk); with neither, the seed is the chunk's
     /// sequence number. `stamp_ns` is copied into the header.
     #[pyo3(signature = (images, state, task, *, noise=None, seed=None, stamp_ns=None))]
+    #[allow(clippy::too_many_arguments)] // the Python signature
     fn infer(
         &self,
         py: Python<'_>,

@@ -17,7 +17,7 @@ use pyo3::types::{PyDict, PyList};
 use std::path::PathBuf;
 
 enum Lm {
-    Text(Qwen35ForCausalLM),
+    Text(Box<Qwen35ForCausalLM>),
     Vision(Box<Qwen35Vlm>, Preprocessor),
 }
 
@@ -45,7 +45,7 @@ impl Qwen35 {
                 let (lm, _) =
                     Qwen35ForCausalLM::from_dir(&dir, &Device::Cpu, LoadOptions::default())
                         .map_err(model)?;
-                return Ok(Lm::Text(lm));
+                return Ok(Lm::Text(Box::new(lm)));
             }
             let (vlm, _) =
                 Qwen35Vlm::from_dir(&dir, &Device::Cpu, LoadOptions::default()).map_err(model)?;

@@ -140,7 +140,6 @@ pub fn run(args: Args) -> Result<()> {
         },
         embodiment,
         control_hz: args.hz,
-        ..Default::default()
     };
     let policy = Policy::load(&bundle, options)?;
     let noise = match &args.noise {
