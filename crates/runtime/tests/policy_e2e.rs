@@ -188,3 +188,44 @@ fn seeded_noise_replays_bit_for_bit() {
         (0, 1, 2)
     );
 }
+
+#[test]
+fn a_missing_camera_runs_on_fewer_views_and_is_marked() {
+    // The official code drops views it is not given; so do we, but the header says so.
+    let g = Golden::open("tiny_a15_bf16");
+    let bundle = Bundle::open(case_dir("tiny_a15_bf16"), None).unwrap();
+    let policy = Policy::load(&bundle, PolicyOptions::default()).unwrap();
+    let obs = g.observation();
+    let given: Vec<String> = obs.views.iter().map(|(n, _)| n.clone()).collect();
+    let missing: Vec<&String> = policy
+        .embodiment()
+        .cameras
+        .iter()
+        .filter(|c| !given.contains(c))
+        .collect();
+    assert!(
+        !missing.is_empty(),
+        "the golden observation leaves a camera out"
+    );
+    let chunk = policy.infer_with(&obs, &Noise::Seed(0)).unwrap();
+    assert_eq!(
+        chunk.header.warnings.len(),
+        missing.len(),
+        "{:?}",
+        chunk.header.warnings
+    );
+    for (warning, camera) in chunk.header.warnings.iter().zip(&missing) {
+        assert!(warning.contains(&format!("\"{camera}\"")), "{warning}");
+    }
+    let f32_case = Golden::open("tiny_a15_f32");
+    let bundle = Bundle::open(case_dir("tiny_a15_f32"), None).unwrap();
+    let policy = Policy::load(&bundle, PolicyOptions::default()).unwrap();
+    let chunk = policy
+        .infer_with(&f32_case.observation(), &Noise::Seed(0))
+        .unwrap();
+    assert!(
+        chunk.header.warnings.is_empty(),
+        "{:?}",
+        chunk.header.warnings
+    );
+}

@@ -21,7 +21,7 @@ use crate::{Device, Positions, Result, Tensor};
 /// The expert stack (`model.qwen3_5_with_expert.action_expert`): layers and final norm, no
 /// embeddings.
 #[derive(Clone, Debug)]
-pub struct UnifiedExpert {
+pub(crate) struct UnifiedExpert {
     stack: Qwen35TextModel,
 }
 
@@ -48,7 +48,7 @@ impl UnifiedExpert {
 
 /// Positions of suffix tokens `start..start + len` after a prefix at `prefix` positions: per
 /// axis, max(prefix) + 1 + j.
-pub fn suffix_positions(prefix: &Positions, start: usize, len: usize) -> Positions {
+pub(crate) fn suffix_positions(prefix: &Positions, start: usize, len: usize) -> Positions {
     let row = |axis: &[i64]| {
         let next = axis.iter().copied().max().unwrap_or(-1) + 1;
         (0..len).map(|j| next + (start + j) as i64).collect()
@@ -63,7 +63,7 @@ pub fn suffix_positions(prefix: &Positions, start: usize, len: usize) -> Positio
 /// The official suffix mask [S, P + S] for `foresight` + `actions` tokens after `prefix_len`
 /// prefix tokens: every row sees the whole prefix (no FAST tokens at inference); foresight rows
 /// see all foresight; action rows see all foresight and all actions.
-pub fn suffix_visibility(
+pub(crate) fn suffix_visibility(
     prefix_len: usize,
     foresight: usize,
     actions: usize,

@@ -13,7 +13,7 @@ use crate::{Device, Result, Tensor};
 
 /// The heads under `model.` in the checkpoint.
 #[derive(Clone, Debug)]
-pub struct ActionHeads {
+pub(crate) struct ActionHeads {
     action_in_proj: Linear,
     action_out_proj: Linear,
     action_time_mlp_in: Linear,

@@ -24,8 +24,6 @@ pub use a15::{
 pub use assets::{PolicyWeights, VlmAssets};
 pub use config::A15Config;
 pub use error::{PolicyError, PolicyResult};
-pub use expert::{suffix_positions, suffix_visibility, UnifiedExpert};
-pub use heads::ActionHeads;
 pub use inputs::{ControlMode, PolicyInputs, View, MAX_VIEWS};
 pub use sampler::{seeded_noise, step_times, ForesightMode, SamplerOptions, TimeSchedule};
 

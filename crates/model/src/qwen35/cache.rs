@@ -99,15 +99,4 @@ impl HybridCache {
         }
         Ok((k, v))
     }
-
-    /// The Gated DeltaNet state of a layer, if it has run.
-    pub fn linear_state(&self, layer: usize) -> Option<(&Tensor, &Tensor)> {
-        match self.layers.get(layer)? {
-            Some(LayerCache::Linear {
-                conv_state,
-                recurrent_state,
-            }) => Some((conv_state, recurrent_state)),
-            _ => None,
-        }
-    }
 }

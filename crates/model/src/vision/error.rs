@@ -143,12 +143,6 @@ pub enum VisionError {
         /// Pad tokens found.
         found: usize,
     },
-    /// The feature rows to scatter do not match the pad tokens or the hidden size.
-    #[error("image features: {message}")]
-    Features {
-        /// What does not match.
-        message: String,
-    },
     /// Prompt token layout is malformed (e.g. a pad token outside a vision block, an unclosed block).
     #[error("prompt token {position}: {message}")]
     Layout {

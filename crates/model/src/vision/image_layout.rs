@@ -1,11 +1,12 @@
-//! The multimodal prompt layout and the image-feature scatter (qwen35.md §7.3).
+//! The multimodal prompt layout (qwen35.md §7.3).
 //!
 //! The processor writes each image as `<|vision_start|>` + n × `<|image_pad|>` + `<|vision_end|>`
 //! with n = t·h·w / merge² for its grid. [`expand_image_pads`] turns a tokenised prompt with one
 //! pad per image (what the chat template emits) into that layout; [`ImageLayout::scan`] checks a
 //! laid-out prompt against the images (every pad run enclosed by start/end, one run per image, run
-//! lengths equal to the token counts) and [`ImageLayout::scatter`] replaces the pad rows of the
-//! token embeddings, in order, by the merger outputs. Start/end tokens keep their text embeddings.
+//! lengths equal to the token counts); [`crate::vision::multimodal_embeddings`] then replaces the
+//! pad rows of the token embeddings, in order, by the merger outputs. Start/end tokens keep their
+//! text embeddings.
 
 use super::error::{VisionError, VisionResult};
 
@@ -150,41 +151,6 @@ impl ImageLayout {
     pub fn pad_tokens(&self) -> usize {
         self.blocks.iter().map(|b| b.1).sum()
     }
-
-    /// Overwrites the pad rows of `embeds` (row-major (len, hidden)) by `features` (row-major
-    /// (pad_tokens, hidden), the images' merger outputs concatenated in order).
-    pub fn scatter(&self, embeds: &mut [f32], hidden: usize, features: &[f32]) -> VisionResult<()> {
-        let need = self.pad_tokens() * hidden;
-        if hidden == 0 || features.len() != need {
-            return Err(VisionError::Features {
-                message: format!(
-                    "{} values given, expected {} ({} image tokens x hidden {hidden})",
-                    features.len(),
-                    need,
-                    self.pad_tokens()
-                ),
-            });
-        }
-        let mut src = features.chunks_exact(hidden);
-        for &(start, len) in &self.blocks {
-            if (start + len) * hidden > embeds.len() {
-                return Err(VisionError::Features {
-                    message: format!(
-                        "embeddings have {} rows, image block ends at {}",
-                        embeds.len() / hidden,
-                        start + len
-                    ),
-                });
-            }
-            for row in start..start + len {
-                // `src` has exactly pad_tokens rows, checked above.
-                if let Some(f) = src.next() {
-                    embeds[row * hidden..(row + 1) * hidden].copy_from_slice(f);
-                }
-            }
-        }
-        Ok(())
-    }
 }
 
 #[cfg(test)]
@@ -199,7 +165,7 @@ mod tests {
     };
 
     #[test]
-    fn expand_then_scan_then_scatter() {
+    fn expand_then_scan() {
         let ids = [1, 2, 248, 250, 249, 7, 248, 250, 249, 10];
         let grids = [[1, 4, 2], [1, 2, 4]];
         let ids = expand_image_pads(&ids, 250, &[2, 2]).unwrap();
@@ -209,13 +175,6 @@ mod tests {
         );
         let layout = ImageLayout::scan(&ids, T, &grids, &["a", "b"], 2).unwrap();
         assert_eq!(layout.blocks, vec![(3, 2), (8, 2)]);
-        let hidden = 2;
-        let mut embeds = vec![0f32; ids.len() * hidden];
-        let feats: Vec<f32> = (1..=8).map(|v| v as f32).collect();
-        layout.scatter(&mut embeds, hidden, &feats).unwrap();
-        assert_eq!(&embeds[6..10], &[1.0, 2.0, 3.0, 4.0]);
-        assert_eq!(&embeds[16..20], &[5.0, 6.0, 7.0, 8.0]);
-        assert_eq!(&embeds[10..16], &[0.0; 6]);
     }
 
     #[test]
@@ -303,17 +262,5 @@ mod tests {
             ImageLayout::scan(&[251], T, &[], &[], 2),
             Err(VisionError::Layout { .. })
         ));
-    }
-
-    #[test]
-    fn feature_count_mismatch_is_an_error() {
-        let ids = [248, 250, 249];
-        let layout = ImageLayout::scan(&ids, T, &[[1, 2, 2]], &["a"], 2).unwrap();
-        let mut embeds = vec![0f32; 6];
-        assert!(matches!(
-            layout.scatter(&mut embeds, 2, &[1.0; 4]),
-            Err(VisionError::Features { .. })
-        ));
-        assert!(layout.scatter(&mut embeds, 2, &[1.0; 2]).is_ok());
     }
 }
