@@ -2,15 +2,19 @@
 
     python -m internvla_training fixtures tokenize|qwen35|vision|policy [ARGS …]
     python -m internvla_training fixtures all
+    python -m internvla_training validate --bundle DIR --image NAME=PATH … --state v,… --task TEXT [ARGS …]
 
 `fixtures NAME` runs one generator of tests/fixtures/ with its own options (`fixtures NAME --help`);
-`fixtures all` runs the four in dependency order with their defaults.
+`fixtures all` runs the four in dependency order with their defaults. `validate` runs the Rust module
+(`internvla`, installed in this Python) and the PyTorch reference on one observation and prints the max
+|Δ| per tap (`validate --help`); its exit status is non-zero when a tap exceeds the budget.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import sys
 
 # In dependency order: the policy fixtures take their tokenizer from tokenize/qwen_tiny.
 FIXTURES = ("tokenize", "qwen35", "vision", "policy")
@@ -32,6 +36,13 @@ def main(argv: list[str] | None = None) -> None:
                                    description="Regenerates golden fixtures; options after NAME go to that generator.")
     fixtures.add_argument("name", choices=(*FIXTURES, "all"))
     fixtures.add_argument("args", nargs=argparse.REMAINDER, help="options of the generator")
+    commands.add_parser("validate", add_help=False, help="Rust module vs PyTorch reference, tap by tap",
+                        description="Options after `validate` go to it (`validate --help`).")
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["validate"]:
+        from . import validate
+
+        raise SystemExit(validate.main(argv[1:]))
     ns = parser.parse_args(argv)
     if ns.command == "fixtures":
         run_fixtures(ns.name, ns.args)
