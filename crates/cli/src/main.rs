@@ -23,7 +23,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Summarise a checkpoint directory and check that the model reads it cleanly.
+    /// Summarise a Qwen3.5 checkpoint or an A1.5 policy bundle and check that it loads cleanly.
     Inspect(commands::inspect::Args),
     /// Logits of a Qwen3.5 checkpoint for token ids (+ greedy decode steps), to .npy/.safetensors.
     Logits(commands::logits::Args),
@@ -33,6 +33,8 @@ enum Command {
     Prompt(commands::prompt::PromptArgs),
     /// FAST action tokens: encode, decode, fit.
     Fast(commands::fast::FastArgs),
+    /// Embodiment files: `init` prints a starting one from a bundle's stats.json.
+    Embodiment(commands::embodiment::EmbodimentArgs),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -42,6 +44,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Act(a) => commands::act::run(a),
         Command::Prompt(a) => commands::prompt::run(a),
         Command::Fast(a) => commands::fast::run(a),
+        Command::Embodiment(a) => commands::embodiment::run(a),
     }
 }
 

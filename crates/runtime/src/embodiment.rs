@@ -642,7 +642,7 @@ mod tests {
     #[test]
     fn unfilled_cameras_are_refused() {
         let stats = fixture_stats("tiny_a15_bf16");
-        let text = Embodiment::starting_toml(&stats, None).unwrap();
+        let text = Embodiment::starting_toml(&stats, Some("agilex")).unwrap();
         let err = Embodiment::from_toml(&text, "starting.toml").unwrap_err();
         assert!(err.to_string().contains("cameras is empty"), "{err}");
     }

@@ -1,5 +1,6 @@
 //! One module per subcommand.
 pub mod act;
+pub mod embodiment;
 pub mod fast;
 pub mod inspect;
 pub mod logits;
