@@ -35,6 +35,9 @@ enum Command {
     Fast(commands::fast::FastArgs),
     /// Embodiment files: `init` prints a starting one from a bundle's stats.json.
     Embodiment(commands::embodiment::EmbodimentArgs),
+    /// Replay recorded MCAP episodes through a policy: predicted vs recorded actions as MCAP
+    /// channels, metrics and a plot. Without arguments, the bundled demo.
+    Infer(commands::infer::Args),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -45,6 +48,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Prompt(a) => commands::prompt::run(a),
         Command::Fast(a) => commands::fast::run(a),
         Command::Embodiment(a) => commands::embodiment::run(a),
+        Command::Infer(a) => commands::infer::run(a),
     }
 }
 

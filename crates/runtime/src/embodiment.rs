@@ -88,6 +88,10 @@ pub struct Embodiment {
     pub state: StateSpec,
     /// Action mapping.
     pub action: ActionSpec,
+    /// Where an MCAP episode holds the cameras, state, actions and instruction
+    /// ([`crate::episode::map`]).
+    #[serde(default)]
+    pub mcap: Option<crate::episode::McapMap>,
 }
 
 impl Embodiment {
@@ -116,6 +120,9 @@ impl Embodiment {
         };
         if self.cameras.is_empty() {
             return bad("cameras is empty: at least one view is needed".into());
+        }
+        if let Some(map) = &self.mcap {
+            map.check(&self.cameras).or_else(bad)?;
         }
         if self.cameras.len() > MAX_VIEWS {
             return bad(format!(

@@ -43,6 +43,15 @@ pub enum RuntimeError {
         /// What is wrong.
         msg: String,
     },
+    /// An MCAP episode that cannot be read, decoded or aligned as the embodiment's `[mcap]` map
+    /// says (names the topic, field or record).
+    #[error("episode {path}: {msg}")]
+    Episode {
+        /// The episode file or directory.
+        path: String,
+        /// What is wrong.
+        msg: String,
+    },
     /// stats.json lacks a robot or feature key.
     #[error("stats.json: {0}")]
     Stats(String),

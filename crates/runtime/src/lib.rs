@@ -6,6 +6,7 @@
 
 pub mod bundle;
 pub mod embodiment;
+pub mod episode;
 pub mod error;
 pub mod normalize;
 pub mod observation;

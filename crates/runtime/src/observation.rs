@@ -43,6 +43,8 @@ pub struct ChunkHeader {
     pub bundle_hash: String,
     /// Wall time per stage (ms): preprocess, vision, prefix, foresight, step_0..step_9, post, total.
     pub timings_ms: BTreeMap<String, f64>,
+    /// Action values the stats range or the gripper range clipped.
+    pub clipped: usize,
     /// What the caller should know about this chunk (a camera the embodiment lists was missing).
     pub warnings: Vec<String>,
 }

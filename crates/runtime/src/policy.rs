@@ -113,6 +113,11 @@ impl Policy {
         self.model.config().chunk_size
     }
 
+    /// Actions of a chunk the official policy executes before it replans (`n_action_steps`).
+    pub fn executed_horizon(&self) -> usize {
+        self.model.config().n_action_steps.clamp(1, self.horizon())
+    }
+
     /// The model-space chunk width (32).
     pub fn model_action_dim(&self) -> usize {
         self.model.config().max_action_dim
@@ -225,7 +230,7 @@ impl Policy {
         let actions_model = actions_model.to_vec_f32()?;
         // 3. Back to the robot's space.
         let clock = Instant::now();
-        let actions = self.map.actions_out(&actions_model, &obs.state)?;
+        let (actions, clipped) = self.map.actions_out_counted(&actions_model, &obs.state)?;
         let mut timings = BTreeMap::from([
             ("preprocess".to_string(), preprocess_ms),
             ("vision".to_string(), stages.vision_ms),
@@ -250,6 +255,7 @@ impl Policy {
                 horizon: chunk,
                 bundle_hash: self.bundle_hash.clone(),
                 timings_ms: timings,
+                clipped,
                 warnings,
             },
         })

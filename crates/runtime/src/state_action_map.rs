@@ -129,7 +129,25 @@ impl StateActionMap {
 
     /// Raw actions [chunk × action_dim] from model actions [chunk × model_action_dim].
     pub fn actions_out(&self, model_actions: &[f32], state: &[f32]) -> Result<Vec<f32>> {
+        Ok(self.actions_out_counted(model_actions, state)?.0)
+    }
+
+    /// [`StateActionMap::actions_out`] and how many values the stats range or the gripper range
+    /// clipped.
+    pub fn actions_out_counted(
+        &self,
+        model_actions: &[f32],
+        state: &[f32],
+    ) -> Result<(Vec<f32>, usize)> {
         self.check_state(state)?;
+        let mut clipped = 0;
+        let mut clamp = |v: &mut f32, lo: f32, hi: f32| {
+            let c = v.clamp(lo, hi);
+            if c != *v {
+                clipped += 1;
+            }
+            *v = c;
+        };
         let w = self.model_action_dim;
         let reorder = self.embodiment.action.reorder.as_deref();
         let mut out = Vec::with_capacity(model_actions.len() / w * self.action_dim);
@@ -140,7 +158,7 @@ impl StateActionMap {
             if self.embodiment.action.clip_to_stats {
                 if let Some((lo, hi)) = &self.action_norm.range {
                     for (i, v) in a.iter_mut().enumerate() {
-                        *v = v.clamp(lo[i] as f32, hi[i] as f32);
+                        clamp(v, lo[i] as f32, hi[i] as f32);
                     }
                 }
             }
@@ -150,10 +168,10 @@ impl StateActionMap {
                 }
             }
             for &g in &self.embodiment.action.gripper {
-                a[g] = a[g].clamp(0.0, 1.0);
+                clamp(&mut a[g], 0.0, 1.0);
             }
             out.extend(a);
         }
-        Ok(out)
+        Ok((out, clipped))
     }
 }

@@ -656,8 +656,16 @@ def test_batch_directory_matches_single_runs(internvla_bin, tmp_path):
     for stem in ("ep_a", "ep_b"):
         ok(run_cli(internvla_bin, ["infer", batch / f"{stem}.mcap", *common], out_single))
     want = {f"{s}.internvla{x}" for s in ("ep_a", "ep_b") for x in (".mcap", ".metrics.json", ".png")}
-    assert listing(out_batch) == want, sorted(listing(out_batch))
+    # A batch also writes the aggregate over its episodes.
+    assert listing(out_batch) == want | {"batch.internvla.metrics.json"}, sorted(listing(out_batch))
     assert listing(out_single) == want, sorted(listing(out_single))
+    aggregate = json.loads((out_batch / "batch.internvla.metrics.json").read_text())
+    assert [Path(e["episode"]).name for e in aggregate["episodes"]] == ["ep_a.mcap", "ep_b.mcap"]
+    per_episode = [json.loads((out_batch / f"{s}.internvla.metrics.json").read_text()) for s in ("ep_a", "ep_b")]
+    weights = [m["observations"] for m in per_episode]
+    want_mse = sum(m["mse"] * w for m, w in zip(per_episode, weights)) / sum(weights)
+    assert aggregate["mse"] == pytest.approx(want_mse, rel=1e-12)
+    assert aggregate["chunks"] == sum(m["chunks"] for m in per_episode)
     for stem in ("ep_a", "ep_b"):
         a = comparable(Run(None, out_batch / f"{stem}.internvla.mcap", None))
         b = comparable(Run(None, out_single / f"{stem}.internvla.mcap", None))

@@ -2,6 +2,7 @@
 pub mod act;
 pub mod embodiment;
 pub mod fast;
+pub mod infer;
 pub mod inspect;
 pub mod logits;
 pub mod prompt;

@@ -24,7 +24,8 @@ use crate::qwen35::{
 };
 use crate::tokenize::prompt::{A15Prompt, PromptBuilder};
 use crate::vision::{
-    multimodal_embeddings, ImageTokenIds, MultimodalPrompt, Preprocessor, VisionTower,
+    multimodal_embeddings, resize_with_pad, ImageTokenIds, MultimodalPrompt, Preprocessor,
+    RgbImage, VisionTower,
 };
 use crate::weights::{LoadReport, WeightDTypePolicy, WeightLoader};
 use crate::{DeltaRuleMode, Device, Error, Positions, Result, RopeFrequencies, Taps, Tensor};
@@ -227,6 +228,22 @@ impl A15Policy {
             device: options.device,
         };
         Ok((policy, report))
+    }
+
+    /// The view the model sees of a camera frame: resize-with-pad to 224×224 on floats (the
+    /// official chain's first step), back in 8 bits (round(255·v)), for logs and displays.
+    pub fn padded_view(image: &RgbImage) -> PolicyResult<RgbImage> {
+        let padded = resize_with_pad(&image.to_float(), PAD_TO, PAD_TO)?;
+        let (h, w) = (padded.height(), padded.width());
+        let plane = h * w;
+        let planes = padded.data();
+        let mut hwc = vec![0u8; 3 * plane];
+        for (i, px) in hwc.chunks_exact_mut(3).enumerate() {
+            for (c, v) in px.iter_mut().enumerate() {
+                *v = (planes[c * plane + i] * 255.0).round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        Ok(RgbImage::new(image.label(), h, w, hwc)?)
     }
 
     /// The policy config.

@@ -27,6 +27,6 @@ pub use error::{PolicyError, PolicyResult};
 pub use inputs::{ControlMode, PolicyInputs, View, MAX_VIEWS};
 pub use sampler::{seeded_noise, step_times, ForesightMode, SamplerOptions, TimeSchedule};
 
-pub use crate::vision::{ImagePatches, PreprocessorConfig, RgbImage};
+pub use crate::vision::{ImagePatches, PixelFormat, PreprocessorConfig, RgbImage};
 pub use crate::weights::{LoadReport, WeightDTypePolicy};
 pub use crate::Taps;
