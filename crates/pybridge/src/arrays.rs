@@ -1,6 +1,6 @@
-//! numpy arguments: each is checked once (type, dtype, rank, shape), named in the error, and read
-//! without a copy when it is C-contiguous of the right dtype (one copy otherwise); results go
-//! back as arrays that own their Rust buffer (no copy).
+//! numpy arguments: each is checked once (type, dtype, rank, shape), named in the error, and
+//! copied once into Rust memory (C-contiguous arrays straight from their buffer, others through
+//! numpy's strided copy first); results go back as arrays that own their Rust buffer (no copy).
 
 use crate::errors::{raise, Kind};
 use numpy::{
@@ -48,13 +48,17 @@ fn dtype_str(arr: &Bound<'_, PyUntypedArray>) -> String {
         .unwrap_or_else(|_| "?".into())
 }
 
-/// The array's values in C order: borrowed when contiguous, else copied once.
+/// The array's values in C order, copied once into a Rust vector: straight from the buffer when
+/// it is C-contiguous, else through `numpy.ascontiguousarray` (numpy's own strided copy; a
+/// Fortran-ordered or sliced array is never read in memory order).
 fn values<T: Element + Copy>(arr: &Bound<'_, PyArrayDyn<T>>) -> PyResult<Vec<T>> {
-    let read = arr.readonly();
-    Ok(match read.as_slice() {
-        Ok(slice) => slice.to_vec(),
-        Err(_) => read.as_array().iter().copied().collect(),
-    })
+    if arr.is_c_contiguous() {
+        return Ok(arr.readonly().as_slice()?.to_vec());
+    }
+    let np = arr.py().import("numpy")?;
+    let contiguous = np.call_method1("ascontiguousarray", (arr,))?;
+    let contiguous = contiguous.cast::<PyArrayDyn<T>>()?;
+    Ok(contiguous.readonly().as_slice()?.to_vec())
 }
 
 /// A float array (float32, or float64/float16 cast to float32) of rank `rank`: (shape, values).
@@ -128,6 +132,11 @@ pub fn rgb_image(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(usize, usize, 
 pub fn token_ids(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Vec<u32>> {
     let arr = as_ndarray(obj, what)?;
     let kind = arr.dtype().kind();
+    if arr.len() == 0 && arr.ndim() == 1 {
+        // `numpy.asarray([])` is float64: an empty list is an empty id list, refused downstream
+        // with its own message.
+        return Ok(Vec::new());
+    }
     if kind != b'i' && kind != b'u' {
         return Err(raise(
             Kind::InputType,
@@ -173,4 +182,46 @@ pub fn to_numpy_i64<'py>(
     shape: &[usize],
 ) -> PyResult<Bound<'py, PyAny>> {
     Ok(data.into_pyarray(py).reshape(shape.to_vec())?.into_any())
+}
+
+/// A `dict` argument, or a type error naming `what`.
+pub fn dict<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+    obj.cast::<pyo3::types::PyDict>()
+        .map(|d| d.clone())
+        .map_err(|_| {
+            raise(
+                Kind::InputType,
+                format!(
+                    "{what} must be a dict of camera name → uint8 array [H, W, 3], got {}",
+                    type_name(obj)
+                ),
+            )
+        })
+}
+
+/// A `str` argument, or a type error naming `what`.
+pub fn text(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<String> {
+    obj.extract::<String>().map_err(|_| {
+        raise(
+            Kind::InputType,
+            format!("{what} must be a str, got {}", type_name(obj)),
+        )
+    })
+}
+
+/// An optional seed: a non-negative integer below 2⁶⁴.
+pub fn seed(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<u64>> {
+    let Some(obj) = obj else { return Ok(None) };
+    let value: i128 = obj.extract().map_err(|_| {
+        raise(
+            Kind::InputType,
+            format!("seed must be an int, got {}", type_name(obj)),
+        )
+    })?;
+    u64::try_from(value).map(Some).map_err(|_| {
+        raise(
+            Kind::Input,
+            format!("seed must be a non-negative integer below 2^64, got {value}"),
+        )
+    })
 }

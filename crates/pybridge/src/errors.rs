@@ -69,6 +69,7 @@ fn kind_of(e: &RuntimeError) -> Kind {
         RuntimeError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
             Kind::NotFound
         }
+        RuntimeError::Episode { .. } => Kind::Input,
         RuntimeError::Io { .. }
         | RuntimeError::Bundle { .. }
         | RuntimeError::Embodiment { .. }
@@ -99,7 +100,15 @@ pub fn tokenize(e: internvla_model::tokenize::TokenizeError) -> PyErr {
     raise(kind, e.to_string())
 }
 
-/// An image error (always about the input).
+/// An image error: about the input, or a missing processor file.
 pub fn vision(e: internvla_model::vision::VisionError) -> PyErr {
-    raise(Kind::Input, e.to_string())
+    let kind = match &e {
+        internvla_model::vision::VisionError::Io { source, .. }
+            if source.kind() == std::io::ErrorKind::NotFound =>
+        {
+            Kind::NotFound
+        }
+        _ => Kind::Input,
+    };
+    raise(kind, e.to_string())
 }

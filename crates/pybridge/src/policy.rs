@@ -1,7 +1,9 @@
 //! `internvla.Policy` and `internvla.ActionChunk`: the runtime's [`Policy`](RtPolicy) from
 //! Python. `infer` runs exactly the path the CLI, replay and service run.
 
-use crate::arrays::{float_array, rgb_image, to_numpy_f32, to_numpy_i64};
+use crate::arrays::{
+    dict, float_array, rgb_image, seed as seed_arg, text, to_numpy_f32, to_numpy_i64,
+};
 use crate::errors::{raise, runtime, Kind};
 use internvla_model::policy::{
     A15Options, ForesightMode, RgbImage, SamplerOptions, Taps, TimeSchedule, WeightDTypePolicy,
@@ -60,11 +62,13 @@ fn option(what: &str, value: &str, known: &[&str]) -> PyResult<usize> {
 
 /// The observation of one call: images by camera name, raw state, task.
 fn observation(
-    images: &Bound<'_, PyDict>,
+    images: &Bound<'_, PyAny>,
     state: &Bound<'_, PyAny>,
-    task: &str,
+    task: &Bound<'_, PyAny>,
     stamp_ns: Option<u64>,
 ) -> PyResult<Observation> {
+    let images = dict(images, "images")?;
+    let task = text(task, "task")?;
     let mut views = Vec::with_capacity(images.len());
     for (name, image) in images.iter() {
         let name: String = name.extract().map_err(|_| {
@@ -82,7 +86,7 @@ fn observation(
     Ok(Observation {
         views,
         state,
-        task: task.to_string(),
+        task,
         control_mode: None,
         stamp_ns,
     })
@@ -91,9 +95,9 @@ fn observation(
 fn noise_arg(
     policy: &RtPolicy,
     noise: Option<&Bound<'_, PyAny>>,
-    seed: Option<u64>,
+    seed: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<Option<Noise>> {
-    match (noise, seed) {
+    match (noise, seed_arg(seed)?) {
         (Some(_), Some(_)) => Err(raise(Kind::Input, "give noise or seed, not both")),
         (Some(n), None) => {
             let (shape, values) = float_array(n, "noise", 2)?;
@@ -164,7 +168,8 @@ impl Policy {
             [option("schedule", schedule, &["accumulated", "exact"])?];
         let foresight = [ForesightMode::Cached, ForesightMode::Recompute]
             [option("foresight", foresight, &["cached", "recompute"])?];
-        let device = Device::parse(device).map_err(crate::errors::model)?;
+        let device =
+            Device::parse(device).map_err(|e| raise(Kind::Input, format!("device: {e}")))?;
         let inner = py
             .detach(|| {
                 let embodiment = embodiment
@@ -203,11 +208,11 @@ impl Policy {
     fn infer(
         &self,
         py: Python<'_>,
-        images: &Bound<'_, PyDict>,
+        images: &Bound<'_, PyAny>,
         state: &Bound<'_, PyAny>,
-        task: &str,
+        task: &Bound<'_, PyAny>,
         noise: Option<&Bound<'_, PyAny>>,
-        seed: Option<u64>,
+        seed: Option<&Bound<'_, PyAny>>,
         stamp_ns: Option<u64>,
     ) -> PyResult<ActionChunk> {
         let obs = observation(images, state, task, stamp_ns)?;
@@ -228,9 +233,9 @@ impl Policy {
     fn prepare<'py>(
         &self,
         py: Python<'py>,
-        images: &Bound<'py, PyDict>,
+        images: &Bound<'py, PyAny>,
         state: &Bound<'py, PyAny>,
-        task: &str,
+        task: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let obs = observation(images, state, task, None)?;
         let inputs = py.detach(|| self.inner.prepare(&obs)).map_err(runtime)?;
@@ -266,13 +271,15 @@ impl Policy {
     fn taps<'py>(
         &self,
         py: Python<'py>,
-        images: &Bound<'py, PyDict>,
+        images: &Bound<'py, PyAny>,
         state: &Bound<'py, PyAny>,
-        task: &str,
+        task: &Bound<'py, PyAny>,
         noise: Option<&Bound<'py, PyAny>>,
-        seed: Option<u64>,
+        seed: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let obs = observation(images, state, task, None)?;
+        // Without noise or seed, seed 0 (not the sequence number `infer` uses): taps are for
+        // comparing against a reference, which needs to know the noise.
         let noise = noise_arg(&self.inner, noise, seed)?.unwrap_or(Noise::Seed(0));
         let mut taps = Taps::default();
         let chunk = py

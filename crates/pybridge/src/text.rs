@@ -18,7 +18,9 @@ use std::path::PathBuf;
 
 enum Lm {
     Text(Box<Qwen35ForCausalLM>),
-    Vision(Box<Qwen35Vlm>, Preprocessor),
+    /// The VLM and its image processor (None when the checkpoint has no
+    /// `preprocessor_config.json`: text-only prompts still run).
+    Vision(Box<Qwen35Vlm>, Option<Preprocessor>),
 }
 
 /// A Hugging Face Qwen3.5 checkpoint (`Qwen3_5ForCausalLM`, or `…ForConditionalGeneration`
@@ -49,9 +51,13 @@ impl Qwen35 {
             }
             let (vlm, _) =
                 Qwen35Vlm::from_dir(&dir, &Device::Cpu, LoadOptions::default()).map_err(model)?;
-            let config = PreprocessorConfig::from_file(dir.join("preprocessor_config.json"))
-                .map_err(vision)?;
-            let preprocessor = Preprocessor::new(config).map_err(vision)?;
+            let path = dir.join("preprocessor_config.json");
+            let preprocessor = if path.is_file() {
+                let config = PreprocessorConfig::from_file(&path).map_err(vision)?;
+                Some(Preprocessor::new(config).map_err(vision)?)
+            } else {
+                None
+            };
             Ok(Lm::Vision(Box::new(vlm), preprocessor))
         })?;
         Ok(Qwen35 { lm })
@@ -65,14 +71,21 @@ impl Qwen35 {
         &self,
         py: Python<'py>,
         ids: &Bound<'py, PyAny>,
-        images: Option<&Bound<'py, PyList>>,
+        images: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let ids = token_ids(ids, "ids")?;
         let frames = match images {
             Some(list) => list
-                .iter()
+                .try_iter()
+                .map_err(|_| {
+                    raise(
+                        Kind::InputType,
+                        "images must be a list of uint8 [H, W, 3] arrays",
+                    )
+                })?
                 .enumerate()
                 .map(|(i, img)| {
+                    let img = img?;
                     let (h, w, data) = rgb_image(&img, &format!("images[{i}]"))?;
                     RgbImage::new(format!("image {i}"), h, w, data).map_err(vision)
                 })
@@ -88,6 +101,15 @@ impl Qwen35 {
                     lm.forward_ids(&ids, None, None).map_err(model)
                 }
                 Lm::Vision(vlm, preprocessor) => {
+                    if frames.is_empty() {
+                        return Ok(vlm.prefill(&ids, &[], None, None).map_err(model)?.logits);
+                    }
+                    let Some(preprocessor) = preprocessor else {
+                        return Err(raise(
+                            Kind::NotFound,
+                            "images need the checkpoint's preprocessor_config.json, which it lacks",
+                        ));
+                    };
                     let patches = frames
                         .iter()
                         .map(|f| preprocessor.preprocess_float(&f.to_float()))

@@ -38,13 +38,8 @@ def layouts(img: np.ndarray) -> dict[str, np.ndarray]:
     }
 
 
-FORTRAN_BUG = ("Rust: arrays.rs `values()` takes `readonly().as_slice()` whenever it is Ok, and rust-numpy's "
-               "as_slice() is Ok for any contiguous array, C *or Fortran*; a Fortran-ordered array is then read in "
-               "memory (column-major) order, i.e. silently scrambled. Use the slice only if is_c_contiguous().")
-
-
 @pytest.mark.parametrize("layout", ["sliced", "strided", "transposed", "channel_planes", "reversed", "read_only",
-                                    pytest.param("fortran", marks=pytest.mark.xfail(strict=True, reason=FORTRAN_BUG))])
+                                    "fortran"])
 def test_image_layout_gives_the_same_chunk(setup, layout):
     policy, g, img, reference = setup
     view = layouts(img)[layout]
@@ -80,7 +75,7 @@ def test_noise_layouts_and_dtypes(setup, noise_reference, kind):
     assert got.tobytes() == noise_reference.tobytes()
 
 
-@pytest.mark.xfail(strict=True, reason=FORTRAN_BUG)
+
 def test_fortran_ordered_noise(setup, noise_reference):
     policy, g, img, _ = setup
     noise = np.asfortranarray(g.noise)  # also what `np.ascontiguousarray(x.T).T` gives

@@ -101,9 +101,6 @@ def test_non_str_camera_name(internvla, policy, good, still_works):
     expect(e, internvla.InputTypeError, "images", "str")
 
 
-@pytest.mark.xfail(strict=True, reason="Rust: Policy.infer/prepare/taps take `images: &Bound<PyDict>`, so a "
-                   "non-dict is pyo3's plain TypeError \"'list' object is not an instance of 'dict'\", which is "
-                   "no internvla.InputTypeError and does not name `images`")
 def test_non_dict_images(internvla, policy, good, still_works):
     with pytest.raises(TypeError) as e:
         policy.infer([image(good)], good["state"], good["task"], seed=0)
@@ -170,8 +167,6 @@ def test_noise_and_seed_both(internvla, policy, good, still_works):
     expect(e, internvla.InputError, "noise", "seed")
 
 
-@pytest.mark.xfail(strict=True, reason="Rust: `seed: Option<u64>` makes a negative seed pyo3's OverflowError "
-                   "\"can't convert negative int to unsigned\", not an InputError naming `seed`")
 def test_negative_seed(internvla, policy, good, still_works):
     with pytest.raises(ValueError) as e:
         policy.infer(good["images"], good["state"], good["task"], seed=-1)
@@ -237,8 +232,6 @@ def test_bad_option_value(internvla, goldens, still_works, option, value):
     expect(e, internvla.InputError, option, value)
 
 
-@pytest.mark.xfail(strict=True, reason="Rust: Policy.load maps Device::parse errors through errors::model, so "
-                   "device=\"cuda\" is a ModelError (RuntimeError), not an InputError like precision=")
 def test_bad_device_value(internvla, goldens, still_works):
     with pytest.raises(ValueError) as e:
         internvla.Policy.load(goldens[CASE].bundle, device="cuda")

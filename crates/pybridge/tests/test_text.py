@@ -41,9 +41,6 @@ def test_qwen35_logits_match_transformers(qwen, case, prompt):
     assert d <= LOGIT_TOL, f"{case} {prompt}: logits |Δ| {d:.3e}"
 
 
-@pytest.mark.xfail(strict=True, reason="Rust: Qwen35.load of a Qwen3_5ForConditionalGeneration checkpoint always "
-                   "reads preprocessor_config.json (text.rs), so a VLM checkpoint without one cannot give even "
-                   "text-only logits, and the missing file is an InputError, not an AssetNotFoundError")
 def test_qwen35_vlm_checkpoint_text_logits(qwen):
     case = "qwen35/tiny_vlm_untied"
     golden = read_safetensors(FIXTURES / case / "golden.safetensors")
@@ -257,8 +254,6 @@ def test_fast_decode_modes_and_bad_ids(internvla, fast, vectors):
     assert isinstance(e.value, internvla.InputTypeError) and "actions" in str(e.value), e.value
 
 
-@pytest.mark.xfail(strict=True, reason="Rust: arrays.rs token_ids() converts with numpy.asarray, and asarray([]) "
-                   "is float64, so an empty *list* of ids is an InputTypeError (an empty int64 array works)")
 def test_fast_decode_of_an_empty_id_list(fast):
     assert not fast.decode([], 10, 7).any()
 
