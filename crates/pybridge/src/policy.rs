@@ -121,15 +121,28 @@ fn tensor_to_numpy<'py>(py: Python<'py>, t: &Tensor) -> PyResult<Bound<'py, PyAn
 }
 
 impl Policy {
+    /// The chunk as Python objects; the header dict is built here, not through JSON (that cost
+    /// ~0.2 ms a call).
     fn chunk(
         &self,
         py: Python<'_>,
         chunk: internvla_runtime::ActionChunk,
     ) -> PyResult<ActionChunk> {
-        let horizon = chunk.header.horizon;
-        let header_json = serde_json::to_string(&chunk.header)
-            .map_err(|e| raise(Kind::Model, format!("chunk header: {e}")))?;
-        let header = py.import("json")?.call_method1("loads", (header_json,))?;
+        let h = &chunk.header;
+        let header = PyDict::new(py);
+        header.set_item("sequence", h.sequence)?;
+        header.set_item("observation_stamp_ns", h.observation_stamp_ns)?;
+        header.set_item("dt", h.dt)?;
+        header.set_item("horizon", h.horizon)?;
+        header.set_item("bundle_hash", &h.bundle_hash)?;
+        let timings = PyDict::new(py);
+        for (stage, ms) in &h.timings_ms {
+            timings.set_item(stage, ms)?;
+        }
+        header.set_item("timings_ms", timings)?;
+        header.set_item("clipped", h.clipped)?;
+        header.set_item("warnings", &h.warnings)?;
+        let horizon = h.horizon;
         Ok(ActionChunk {
             actions: to_numpy_f32(py, chunk.actions, &[horizon, chunk.action_dim])?.unbind(),
             actions_model: to_numpy_f32(
@@ -138,7 +151,7 @@ impl Policy {
                 &[horizon, chunk.model_action_dim],
             )?
             .unbind(),
-            header: header.unbind(),
+            header: header.into_any().unbind(),
         })
     }
 }
