@@ -71,7 +71,7 @@ fn main() {
         let x = random(&[m, k], 1, 1.0);
         let w = random(&[n, k], 2, 0.02);
         // The model's linear layers hold packed weights (`Linear::load`); faer is the general path.
-        let packed = w.pack_for_linear().expect("pack");
+        let packed = w.pack_for_cpu_linear().expect("pack");
         for (label, weight) in [("packed", &packed), ("faer", &w)] {
             common::bench(
                 &mut c,

@@ -1,5 +1,5 @@
 //! GEMM probe at the model's linear shapes: faer (a row-major weight) against the packed kernel
-//! (`Tensor::pack_for_linear`), on 1 and 2 rayon threads, best of N runs.
+//! (`Tensor::pack_for_cpu_linear`), on 1 and 2 rayon threads, best of N runs.
 //!
 //! `cargo run --release -p internvla-model --example gemm_probe [-- --runs 7 --shape 100,2048,6144 --bf16]`
 
@@ -81,7 +81,7 @@ fn main() {
         if bf16 {
             w = w.to_dtype(DType::BF16).expect("bf16");
         }
-        let packed = w.pack_for_linear().expect("pack");
+        let packed = w.pack_for_cpu_linear().expect("pack");
         let gf = |t: f64| 2.0 * (m * k * n) as f64 / t / 1e9;
         let mut row = Vec::new();
         for (_, pool) in &pools {

@@ -57,6 +57,15 @@ pub enum Error {
         /// The op.
         op: &'static str,
     },
+    /// An op read the placeholder of a weight the checkpoint lacks or holds with another shape or
+    /// dtype (the load report lists it; `finish_strict` fails before any forward).
+    #[error("{op} read the weight {name}, which was not loaded (missing, mis-shaped or of another dtype in the checkpoint; see the load report)")]
+    AbsentWeight {
+        /// The weight's checkpoint name.
+        name: String,
+        /// The op.
+        op: &'static str,
+    },
     /// A safetensors file that cannot be read (truncated, bad header, ...).
     #[error("safetensors {path}: {msg}")]
     Safetensors {

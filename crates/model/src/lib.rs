@@ -21,7 +21,7 @@ pub mod tokenize;
 pub mod vision;
 pub mod weights;
 
-pub use backend::{DeltaRuleMode, UnaryOp};
+pub use backend::DeltaRuleMode;
 pub use device::Device;
 pub use dtype::DType;
 pub use error::{Error, Result};

@@ -15,8 +15,9 @@ pub struct Linear {
 }
 
 impl Linear {
-    /// Loads `weight` (and `bias` when `with_bias`) under `w`. Where the CPU's packed GEMM beats
-    /// faer for this shape, the weight is repacked once here (and its row-major copy dropped).
+    /// Loads `weight` (and `bias` when `with_bias`) under `w`. The weight goes through its
+    /// backend's linear-weight hook once here (on the CPU: repacked where the packed GEMM beats
+    /// faer for this shape, and its row-major copy dropped).
     pub fn load(
         w: &WeightHandle<'_>,
         out_features: usize,
@@ -25,7 +26,7 @@ impl Linear {
     ) -> Result<Self> {
         let weight = w
             .get("weight", &[out_features, in_features])?
-            .pack_for_linear_when_faster()?;
+            .prepare_linear_weight()?;
         let bias = if with_bias {
             Some(w.get_f32("bias", &[out_features])?)
         } else {

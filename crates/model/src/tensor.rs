@@ -1,10 +1,10 @@
 //! [`Tensor`]: an immutable, contiguous, row-major array on a [`Device`]. Ops validate shapes here
-//! (naming them in errors) and dispatch to the backend of the tensor's storage.
+//! (naming them in errors) and hand the storage to [`Storage`], which dispatches to the backend
+//! the operands live on; no backend is named here.
 
-use crate::backend::cpu::CpuStorage;
 use crate::backend::{
-    self, AttentionDims, BackendStorage, BinaryOp, DeltaRuleDims, DeltaRuleMode, MaskSpec,
-    MatmulDims, NormOp, Storage, UnaryOp,
+    AttentionDims, BinaryOp, DeltaRuleDims, DeltaRuleMode, MaskSpec, MatmulDims, NormOp, Storage,
+    UnaryOp,
 };
 use crate::error::shape_err;
 use crate::{DType, Device, Error, Result, Shape};
@@ -46,73 +46,69 @@ pub enum AttentionMask<'a> {
     Visible(&'a Tensor),
 }
 
-macro_rules! dispatch {
-    ($self:expr, $s:ident => $body:expr) => {
-        match &*$self.storage {
-            Storage::Cpu($s) => $body,
-        }
-    };
-}
-
-fn same_device<'a>(
-    op: &'static str,
-    a: &'a Tensor,
-    b: &'a Tensor,
-) -> Result<(&'a CpuStorage, &'a CpuStorage)> {
-    match (&*a.storage, &*b.storage) {
-        (Storage::Cpu(x), Storage::Cpu(y)) => Ok((x, y)),
-        #[allow(unreachable_patterns)]
-        _ => Err(Error::DeviceMismatch {
-            op,
-            lhs: a.device(),
-            rhs: b.device(),
-        }),
+fn check_len(shape: &Shape, len: usize) -> Result<()> {
+    if shape.elem_count() != len {
+        shape_err!("{len} elements cannot have shape {shape}");
     }
+    Ok(())
 }
 
 impl Tensor {
-    fn cpu(shape: Shape, s: CpuStorage) -> Tensor {
+    fn new(shape: impl Into<Shape>, storage: Storage) -> Tensor {
         Tensor {
-            shape,
-            storage: Arc::new(Storage::Cpu(s)),
+            shape: shape.into(),
+            storage: Arc::new(storage),
         }
     }
 
-    fn wrap(&self, shape: impl Into<Shape>, s: CpuStorage) -> Tensor {
-        Tensor::cpu(shape.into(), s)
-    }
-
-    fn checked_new(shape: Shape, len: usize, device: &Device, s: CpuStorage) -> Result<Tensor> {
-        backend::check_device(device)?;
-        if shape.elem_count() != len {
-            shape_err!("{len} elements cannot have shape {shape}");
-        }
-        Ok(Tensor::cpu(shape, s))
+    /// A result of the same shape as `self`.
+    fn same_shape(&self, storage: Storage) -> Tensor {
+        Tensor::new(self.shape.clone(), storage)
     }
 
     /// A tensor from f32 data (row-major) with the given shape.
     pub fn from_f32(data: Vec<f32>, shape: impl Into<Shape>, device: &Device) -> Result<Tensor> {
-        let len = data.len();
-        Tensor::checked_new(shape.into(), len, device, CpuStorage::F32(data))
+        let shape = shape.into();
+        check_len(&shape, data.len())?;
+        Ok(Tensor::new(shape, Storage::from_f32(data, device)?))
     }
 
     /// A tensor from bf16 data (stored weights).
     pub fn from_bf16(data: Vec<bf16>, shape: impl Into<Shape>, device: &Device) -> Result<Tensor> {
-        let len = data.len();
-        Tensor::checked_new(shape.into(), len, device, CpuStorage::BF16(data))
+        let shape = shape.into();
+        check_len(&shape, data.len())?;
+        Ok(Tensor::new(shape, Storage::from_bf16(data, device)?))
     }
 
     /// A tensor from i64 data (ids, positions).
     pub fn from_i64(data: Vec<i64>, shape: impl Into<Shape>, device: &Device) -> Result<Tensor> {
-        let len = data.len();
-        Tensor::checked_new(shape.into(), len, device, CpuStorage::I64(data))
+        let shape = shape.into();
+        check_len(&shape, data.len())?;
+        Ok(Tensor::new(shape, Storage::from_i64(data, device)?))
     }
 
     /// An f32 tensor of zeros.
     pub fn zeros(shape: impl Into<Shape>, device: &Device) -> Result<Tensor> {
         let shape = shape.into();
-        let n = shape.elem_count();
-        Tensor::from_f32(vec![0.0; n], shape, device)
+        let storage = Storage::zeros(shape.elem_count(), device)?;
+        Ok(Tensor::new(shape, storage))
+    }
+
+    /// The placeholder of weight `name` that could not be loaded: the expected shape, no data
+    /// (`backend::storage::AbsentWeight`). Ops that read it fail with [`Error::AbsentWeight`].
+    pub(crate) fn absent_weight(
+        name: &str,
+        shape: impl Into<Shape>,
+        dtype: DType,
+        device: Device,
+    ) -> Tensor {
+        Tensor::new(shape, Storage::absent(name, device, dtype))
+    }
+
+    /// Bytes of data the storage holds (shared with clones and reshapes; 0 for a placeholder).
+    #[cfg(test)]
+    pub(crate) fn storage_bytes(&self) -> usize {
+        self.storage.size_in_bytes()
     }
 
     /// The shape.
@@ -142,17 +138,17 @@ impl Tensor {
 
     /// Copies the data to the host as f32 (bf16 widened, i64 cast).
     pub fn to_vec_f32(&self) -> Result<Vec<f32>> {
-        dispatch!(self, s => s.to_f32_vec())
+        self.storage.to_f32_vec()
     }
 
     /// Copies i64 data to the host.
     pub fn to_vec_i64(&self) -> Result<Vec<i64>> {
-        dispatch!(self, s => s.to_i64_vec())
+        self.storage.to_i64_vec()
     }
 
     /// Converts the element type (f32 ↔ bf16; anything → f32).
     pub fn to_dtype(&self, dtype: DType) -> Result<Tensor> {
-        dispatch!(self, s => Ok(self.wrap(self.shape.clone(), s.to_dtype(dtype)?)))
+        Ok(self.same_shape(self.storage.to_dtype(dtype)?))
     }
 
     /// Same data, another shape with the same number of elements (free).
@@ -182,15 +178,12 @@ impl Tensor {
             );
         }
         let m = self.shape.rows();
-        let (x, w) = same_device("linear", self, weight)?;
-        let b = match bias {
-            Some(b) if b.dims() != [n] => shape_err!("linear bias must be [{n}], got {}", b.shape),
-            Some(b) => Some(same_device("linear (bias)", self, b)?.1),
-            None => None,
-        };
-        let y = x.linear(
-            w,
-            b,
+        if let Some(b) = bias.filter(|b| b.dims() != [n]) {
+            shape_err!("linear bias must be [{n}], got {}", b.shape)
+        }
+        let y = self.storage.linear(
+            &weight.storage,
+            bias.map(|b| &*b.storage),
             MatmulDims {
                 batch: 1,
                 m,
@@ -204,40 +197,41 @@ impl Tensor {
         if let Some(last) = dims.last_mut() {
             *last = n;
         }
-        Ok(self.wrap(dims, y))
+        Ok(Tensor::new(dims, y))
     }
 
-    /// This Linear weight [N, K] (f32 or bf16) repacked into the panel layout of the CPU GEMM
-    /// kernel, for [`Tensor::linear`]. The result holds the only copy (drop `self` to free the
-    /// row-major one); `linear`, `embedding` (row gathers), `to_vec_f32` and `to_dtype` (which
-    /// unpack) read it, every other op returns [`Error::PackedWeight`].
-    pub fn pack_for_linear(&self) -> Result<Tensor> {
-        let [n, k] = *self.dims() else {
-            shape_err!(
-                "pack_for_linear: a Linear weight is [out, in], got {}",
-                self.shape
-            )
-        };
-        dispatch!(self, s => Ok(self.wrap(self.shape.clone(), s.pack_for_linear(n, k)?)))
-    }
-
-    /// [`Tensor::pack_for_linear`] where the packed kernel beats faer for this weight's shape
-    /// class, else the same tensor.
-    pub(crate) fn pack_for_linear_when_faster(&self) -> Result<Tensor> {
+    fn linear_weight_dims(&self, op: &str) -> Result<(usize, usize)> {
         match *self.dims() {
-            [n, k]
-                if crate::backend::cpu::packed_gemm::is_faster_than_faer(n, k)
-                    && self.dtype() != DType::I64 =>
-            {
-                self.pack_for_linear()
-            }
-            _ => Ok(self.clone()),
+            [n, k] => Ok((n, k)),
+            _ => shape_err!("{op}: a Linear weight is [out, in], got {}", self.shape),
         }
     }
 
-    /// Whether this tensor is a weight packed by [`Tensor::pack_for_linear`].
+    /// This Linear weight [N, K] in the form its backend computes [`Tensor::linear`] fastest
+    /// with, once at load (`nn::Linear::load`): on the CPU, the packed panel layout of its GEMM
+    /// kernel where that beats faer for the shape (the result then holds the only copy: drop
+    /// `self` to free the row-major one), else the same tensor.
+    pub fn prepare_linear_weight(&self) -> Result<Tensor> {
+        let (n, k) = self.linear_weight_dims("prepare_linear_weight")?;
+        Ok(match self.storage.prepare_linear_weight(n, k)? {
+            Some(prepared) => self.same_shape(prepared),
+            None => self.clone(),
+        })
+    }
+
+    /// A hook for tests and benchmarks of the CPU backend's packed GEMM: this Linear weight
+    /// [N, K] (f32 or bf16) in the packed panel layout whatever its shape (model code calls
+    /// [`Tensor::prepare_linear_weight`]). `linear`, `matmul_t` with the weight shared,
+    /// `embedding` (row gathers), `to_vec_f32` and `to_dtype` (which unpack) read it; every other
+    /// op returns [`Error::PackedWeight`]. Other devices: [`Error::Unsupported`].
+    pub fn pack_for_cpu_linear(&self) -> Result<Tensor> {
+        let (n, k) = self.linear_weight_dims("pack_for_cpu_linear")?;
+        Ok(self.same_shape(self.storage.pack_for_cpu_linear(n, k)?))
+    }
+
+    /// Whether this tensor is a weight in the CPU backend's packed panel layout.
     pub fn is_packed_for_linear(&self) -> bool {
-        matches!(&*self.storage, Storage::Cpu(CpuStorage::Packed(_)))
+        self.storage.is_packed_for_linear()
     }
 
     fn matmul_impl(&self, rhs: &Tensor, rhs_transposed: bool) -> Result<Tensor> {
@@ -273,9 +267,8 @@ impl Tensor {
                 rhs.shape
             );
         }
-        let (a, b) = same_device("matmul", self, rhs)?;
-        let c = a.matmul(
-            b,
+        let c = self.storage.matmul(
+            &rhs.storage,
             MatmulDims {
                 batch,
                 m,
@@ -288,7 +281,7 @@ impl Tensor {
         let mut dims = ld.to_vec();
         let r = dims.len();
         dims[r - 1] = n;
-        Ok(self.wrap(dims, c))
+        Ok(Tensor::new(dims, c))
     }
 
     /// Batched product [..., M, K] · [..., K, N] (or a shared [K, N]).
@@ -302,7 +295,7 @@ impl Tensor {
     }
 
     fn unary(&self, op: UnaryOp) -> Result<Tensor> {
-        dispatch!(self, s => Ok(self.wrap(self.shape.clone(), s.unary(op)?)))
+        Ok(self.same_shape(self.storage.unary(op)?))
     }
     /// x·sigmoid(x)
     pub fn silu(&self) -> Result<Tensor> {
@@ -347,8 +340,7 @@ impl Tensor {
                 self.shape
             );
         }
-        let (a, b) = same_device("binary", self, rhs)?;
-        Ok(self.wrap(self.shape.clone(), a.binary(b, op)?))
+        Ok(self.same_shape(self.storage.binary(&rhs.storage, op)?))
     }
     /// self + rhs, rhs equal to self's shape or to its trailing dimensions.
     pub fn add(&self, rhs: &Tensor) -> Result<Tensor> {
@@ -378,28 +370,32 @@ impl Tensor {
     /// RMSNorm over the last dim: x·rsqrt(mean(x²)+eps)·w.
     pub fn rms_norm(&self, weight: &Tensor, eps: f32) -> Result<Tensor> {
         self.check_row_param("rms_norm weight", weight)?;
-        let (x, w) = same_device("rms_norm", self, weight)?;
-        Ok(self.wrap(
-            self.shape.clone(),
-            x.norm(NormOp::Rms { eps }, self.shape.last(), Some(w), None)?,
-        ))
+        Ok(self.same_shape(self.storage.norm(
+            NormOp::Rms { eps },
+            self.shape.last(),
+            Some(&weight.storage),
+            None,
+        )?))
     }
 
     /// LayerNorm over the last dim with weight and bias.
     pub fn layer_norm(&self, weight: &Tensor, bias: &Tensor, eps: f32) -> Result<Tensor> {
         self.check_row_param("layer_norm weight", weight)?;
         self.check_row_param("layer_norm bias", bias)?;
-        let (x, w) = same_device("layer_norm", self, weight)?;
-        let (_, b) = same_device("layer_norm", self, bias)?;
-        Ok(self.wrap(
-            self.shape.clone(),
-            x.norm(NormOp::Layer { eps }, self.shape.last(), Some(w), Some(b))?,
-        ))
+        Ok(self.same_shape(self.storage.norm(
+            NormOp::Layer { eps },
+            self.shape.last(),
+            Some(&weight.storage),
+            Some(&bias.storage),
+        )?))
     }
 
     /// x·rsqrt(Σx²+eps) over the last dim.
     pub fn l2_norm(&self, eps: f32) -> Result<Tensor> {
-        dispatch!(self, s => Ok(self.wrap(self.shape.clone(), s.norm(NormOp::L2 { eps }, self.shape.last(), None, None)?)))
+        let y = self
+            .storage
+            .norm(NormOp::L2 { eps }, self.shape.last(), None, None)?;
+        Ok(self.same_shape(y))
     }
 
     /// rms_norm(x)·w·silu(gate) over the last dim (plain w, not 1+w).
@@ -412,17 +408,10 @@ impl Tensor {
             );
         }
         self.check_row_param("gated_rms_norm weight", weight)?;
-        let (x, z) = same_device("gated_rms_norm", self, gate)?;
-        let (_, w) = same_device("gated_rms_norm", self, weight)?;
-        Ok(self.wrap(
-            self.shape.clone(),
-            x.gated_rms_norm(z, w, eps, self.shape.last())?,
-        ))
-    }
-
-    /// Softmax over the last dim.
-    pub fn softmax_last(&self) -> Result<Tensor> {
-        dispatch!(self, s => Ok(self.wrap(self.shape.clone(), s.softmax_rows(self.shape.last())?)))
+        let y =
+            self.storage
+                .gated_rms_norm(&gate.storage, &weight.storage, eps, self.shape.last())?;
+        Ok(self.same_shape(y))
     }
 
     /// Rotary embedding of a [tokens, heads, head_dim] tensor on its first `rotary_dim` dims, with
@@ -444,9 +433,10 @@ impl Tensor {
                 sin.shape
             );
         }
-        let (x, c) = same_device("rope", self, cos)?;
-        let (_, s) = same_device("rope", self, sin)?;
-        Ok(self.wrap(self.shape.clone(), x.rope(c, s, t, h, d, rotary_dim)?))
+        let y = self
+            .storage
+            .rope(&cos.storage, &sin.storage, t, h, d, rotary_dim)?;
+        Ok(self.same_shape(y))
     }
 
     /// softmax(q kᵀ·scale + mask) v for q [lq, heads, d], k [lk, kv_heads, d], v [lk, kv_heads, dv];
@@ -490,8 +480,6 @@ impl Tensor {
             v_dim,
             scale,
         };
-        let (qs, ks) = same_device("attention", q, k)?;
-        let (_, vs) = same_device("attention", q, v)?;
         let spec = match mask {
             AttentionMask::None => MaskSpec::None,
             AttentionMask::Causal { offset } => {
@@ -512,10 +500,11 @@ impl Tensor {
                 if m.dims() != [lq, lk] {
                     shape_err!("attention mask must be [{lq}, {lk}], got {}", m.shape);
                 }
-                MaskSpec::Visible(&m.storage)
+                MaskSpec::Visible(&*m.storage)
             }
         };
-        Ok(q.wrap([lq, heads, v_dim], qs.attention(ks, vs, dims, &spec)?))
+        let out = q.storage.attention(&k.storage, &v.storage, dims, &spec)?;
+        Ok(Tensor::new([lq, heads, v_dim], out))
     }
 
     /// Depthwise causal conv1d + SiLU over x [len, channels] with weight [channels, kernel] (or
@@ -544,15 +533,16 @@ impl Tensor {
                 shape_err!("conv state must be [{kernel}, {channels}], got {}", s.shape);
             }
         }
-        let (x, w) = same_device("causal_conv1d", self, weight)?;
-        let st = match state {
-            Some(s) => Some(same_device("causal_conv1d", self, s)?.1),
-            None => None,
-        };
-        let (y, s) = x.causal_conv1d_silu(w, st, len, channels, kernel)?;
+        let (y, s) = self.storage.causal_conv1d_silu(
+            &weight.storage,
+            state.map(|s| &*s.storage),
+            len,
+            channels,
+            kernel,
+        )?;
         Ok((
-            self.wrap([len, channels], y),
-            self.wrap([kernel, channels], s),
+            Tensor::new([len, channels], y),
+            Tensor::new([kernel, channels], s),
         ))
     }
 
@@ -604,18 +594,18 @@ impl Tensor {
             k_dim,
             v_dim,
         };
-        let (qs, ks) = same_device("gated_delta_rule", q, k)?;
-        let (_, vs) = same_device("gated_delta_rule", q, v)?;
-        let (_, gs) = same_device("gated_delta_rule", q, g)?;
-        let (_, bs) = same_device("gated_delta_rule", q, beta)?;
-        let st = match state {
-            Some(s) => Some(same_device("gated_delta_rule", q, s)?.1),
-            None => None,
-        };
-        let (o, s) = qs.gated_delta_rule(ks, vs, gs, bs, st, dims, mode)?;
+        let (o, s) = q.storage.gated_delta_rule(
+            &k.storage,
+            &v.storage,
+            &g.storage,
+            &beta.storage,
+            state.map(|s| &*s.storage),
+            dims,
+            mode,
+        )?;
         Ok((
-            q.wrap([len, v_heads, v_dim], o),
-            q.wrap([v_heads, k_dim, v_dim], s),
+            Tensor::new([len, v_heads, v_dim], o),
+            Tensor::new([v_heads, k_dim, v_dim], s),
         ))
     }
 
@@ -630,7 +620,8 @@ impl Tensor {
             )));
         }
         let idx: Vec<usize> = ids.iter().map(|&i| i as usize).collect();
-        dispatch!(self, s => Ok(self.wrap([ids.len(), width], s.index_select_rows(&idx, width)?)))
+        let rows = self.storage.index_select_rows(&idx, width)?;
+        Ok(Tensor::new([ids.len(), width], rows))
     }
 
     /// Copy of self [n, width] with rows `rows[i]` replaced by row i of `src` [rows.len(), width].
@@ -651,8 +642,8 @@ impl Tensor {
         if let Some(r) = rows.iter().find(|&&r| r >= n) {
             shape_err!("scatter_rows: row {r} is outside the {n} target rows");
         }
-        let (t, s) = same_device("scatter_rows", self, src)?;
-        Ok(self.wrap([n, width], t.scatter_rows(rows, s, width)?))
+        let out = self.storage.scatter_rows(rows, &src.storage, width)?;
+        Ok(Tensor::new([n, width], out))
     }
 
     /// Reorders the dimensions (a copy): output dim i is input dim `perm[i]`.
@@ -670,7 +661,7 @@ impl Tensor {
             );
         }
         let dims: Vec<usize> = perm.iter().map(|&p| self.dims()[p]).collect();
-        dispatch!(self, s => Ok(self.wrap(dims, s.permute(self.dims(), perm)?)))
+        Ok(Tensor::new(dims, self.storage.permute(self.dims(), perm)?))
     }
 
     /// Swaps two dimensions (a copy).
@@ -696,7 +687,10 @@ impl Tensor {
         let inner: usize = dims[dim + 1..].iter().product();
         let mut out = dims.to_vec();
         out[dim] = len;
-        dispatch!(self, s => Ok(self.wrap(out, s.narrow_last(dims[dim] * inner, start * inner, len * inner)?)))
+        let s = self
+            .storage
+            .narrow_last(dims[dim] * inner, start * inner, len * inner)?;
+        Ok(Tensor::new(out, s))
     }
 
     /// Concatenates tensors along `dim`; all other dims must agree.
@@ -722,17 +716,14 @@ impl Tensor {
         let inner: usize = first.dims()[dim + 1..].iter().product();
         let mut out = first.dims().to_vec();
         out[dim] = parts.iter().map(|p| p.dims()[dim]).sum();
-        let storages = parts
-            .iter()
-            .map(|p| same_device("cat", first, p).map(|(_, s)| s))
-            .collect::<Result<Vec<_>>>()?;
+        let rest: Vec<&Storage> = parts[1..].iter().map(|p| &*p.storage).collect();
         let s = if dim == 0 {
-            CpuStorage::cat_rows(&storages)?
+            first.storage.cat_rows(&rest)?
         } else {
             let row_lens: Vec<usize> = parts.iter().map(|p| p.dims()[dim] * inner).collect();
-            CpuStorage::cat_last(&storages, &row_lens)?
+            first.storage.cat_last(&rest, &row_lens)?
         };
-        Ok(first.wrap(out, s))
+        Ok(Tensor::new(out, s))
     }
 
     /// Max |a − b| over all elements (both copied to the host as f32); shapes must match.

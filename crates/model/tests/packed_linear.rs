@@ -1,4 +1,4 @@
-//! Linear weights packed for the CPU GEMM kernel (`Tensor::pack_for_linear`), seen from the
+//! Linear weights packed for the CPU GEMM kernel (`Tensor::pack_for_cpu_linear`), seen from the
 //! tensor API: `linear` agrees with the f64 reference and with the row-major weight, unpacking is
 //! lossless, row gathers work, every other op is a typed error, and `Linear::load` packs.
 
@@ -28,7 +28,7 @@ fn packed_linear_matches_reference_and_faer() {
         let b = rng.vec(n, 0.1);
         let xt = t(x.clone(), &[lead, m, k]);
         let (wt, bt) = (t(w.clone(), &[n, k]), t(b.clone(), &[n]));
-        let packed = wt.pack_for_linear().unwrap();
+        let packed = wt.pack_for_cpu_linear().unwrap();
         assert!(packed.is_packed_for_linear() && !wt.is_packed_for_linear());
         assert_eq!((packed.dims(), packed.dtype()), (wt.dims(), DType::F32));
         let got = xt.linear(&packed, Some(&bt)).unwrap();
@@ -75,7 +75,7 @@ fn packed_bf16_weights_match_their_widened_values() {
     let wf: Vec<f32> = w16.iter().map(|v| v.to_f32()).collect();
     let packed = Tensor::from_bf16(w16.clone(), vec![n, k], &CPU)
         .unwrap()
-        .pack_for_linear()
+        .pack_for_cpu_linear()
         .unwrap();
     assert_eq!(packed.dtype(), DType::BF16);
     let y = t(x.clone(), &[m, k])
@@ -100,7 +100,7 @@ fn unpacking_and_row_gathers_are_lossless() {
     let mut rng = Rng::new(23);
     let (n, k) = (101, 70);
     let w = rng.vec(n * k, 1.0);
-    let packed = t(w.clone(), &[n, k]).pack_for_linear().unwrap();
+    let packed = t(w.clone(), &[n, k]).pack_for_cpu_linear().unwrap();
     assert_eq!(packed.to_vec_f32().unwrap(), w);
     let unpacked = packed.to_dtype(DType::F32).unwrap();
     assert!(!unpacked.is_packed_for_linear());
@@ -116,12 +116,12 @@ fn unpacking_and_row_gathers_are_lossless() {
         .collect();
     assert_eq!(rows, want);
     // Packing twice is a copy of the packed form.
-    assert_eq!(packed.pack_for_linear().unwrap().to_vec_f32().unwrap(), w);
+    assert_eq!(packed.pack_for_cpu_linear().unwrap().to_vec_f32().unwrap(), w);
 }
 
 #[test]
 fn other_ops_on_a_packed_weight_are_typed_errors() {
-    let w = t(vec![0.5; 96 * 64], &[96, 64]).pack_for_linear().unwrap();
+    let w = t(vec![0.5; 96 * 64], &[96, 64]).pack_for_cpu_linear().unwrap();
     let packed_err = |r: internvla_model::Result<Tensor>, what: &str| match r {
         Err(Error::PackedWeight { .. }) => {}
         other => panic!("{what}: expected a packed-weight error, got {other:?}"),
@@ -140,10 +140,10 @@ fn other_ops_on_a_packed_weight_are_typed_errors() {
     );
     // A reshaped packed weight is no longer the [N, K] the kernel was packed for.
     assert!(x.linear(&w.reshape([64, 96]).unwrap(), None).is_err());
-    assert!(t(vec![0.0; 4], &[4]).pack_for_linear().is_err());
+    assert!(t(vec![0.0; 4], &[4]).pack_for_cpu_linear().is_err());
     assert!(Tensor::from_i64(vec![1; 4], vec![2, 2], &CPU)
         .unwrap()
-        .pack_for_linear()
+        .pack_for_cpu_linear()
         .is_err());
 }
 

@@ -1,7 +1,8 @@
 //! [`WeightLoader`] hands out tensors by checkpoint name through [`WeightHandle`]s and records
 //! every mismatch; [`WeightLoader::finish`] turns the record into a [`LoadReport`]. A mismatch
-//! never stops loading half-way: the model gets a zero placeholder so construction can go on and
-//! the report lists all problems together.
+//! never stops loading half-way: the model gets a placeholder of the expected shape that holds no
+//! data (whatever its size) and fails any op that reads it, so construction goes on, the report
+//! lists all problems together, and nothing is ever computed from a weight that was not loaded.
 
 use super::report::LoadReport;
 use super::store::SafetensorsStore;
@@ -154,8 +155,9 @@ impl<'a> WeightHandle<'a> {
     }
 
     /// A float weight of the given shape (kept bf16 for matrices under
-    /// [`WeightDTypePolicy::KeepBf16Matrices`]). Problems are recorded, and a zero placeholder
-    /// of the expected shape is returned so loading can continue.
+    /// [`WeightDTypePolicy::KeepBf16Matrices`]). Problems are recorded, and a data-less
+    /// placeholder of the expected shape is returned so loading can continue (any op that reads
+    /// it fails with [`Error::AbsentWeight`]).
     pub fn get(&self, name: &str, shape: &[usize]) -> Result<Tensor> {
         let keep_bf16 =
             self.loader.policy == WeightDTypePolicy::KeepBf16Matrices && shape.len() == 2;
@@ -196,8 +198,8 @@ impl<'a> WeightHandle<'a> {
         let Some(full) = found else {
             let full = self.path(names.first().copied().unwrap_or_default());
             self.loader
-                .with_record(|r| r.report.missing.push((full, shape.to_vec())));
-            return Tensor::zeros(shape.to_vec(), &device);
+                .with_record(|r| r.report.missing.push((full.clone(), shape.to_vec())));
+            return Ok(absent(&full, shape, device));
         };
         let rec = store
             .record(&full)
@@ -222,7 +224,7 @@ impl<'a> WeightHandle<'a> {
             }
         });
         if problem {
-            return Tensor::zeros(shape.to_vec(), &device);
+            return Ok(absent(&full, shape, device));
         }
         store.load(&full, &device, keep_bf16)
     }
@@ -261,4 +263,9 @@ impl<'a> WeightHandle<'a> {
         }
         self.loader.store.load(&full, &device, false)
     }
+}
+
+/// The placeholder of a weight that is not loaded (f32, as a loaded float weight is by default).
+fn absent(name: &str, shape: &[usize], device: Device) -> Tensor {
+    Tensor::absent_weight(name, shape.to_vec(), crate::DType::F32, device)
 }

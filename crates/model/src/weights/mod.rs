@@ -7,6 +7,8 @@ mod loader;
 mod report;
 mod store;
 pub mod synthetic;
+#[cfg(test)]
+mod tests;
 
 pub use loader::{WeightDTypePolicy, WeightHandle, WeightLoader};
 pub use report::LoadReport;

@@ -2,12 +2,12 @@
 
 mod attention;
 mod conv;
-pub(crate) mod delta_rule;
-pub(crate) mod elementwise;
+mod delta_rule;
+mod elementwise;
 mod fastmath;
-pub(crate) mod gemm;
+mod gemm;
 mod norm;
-pub(crate) mod packed_gemm;
+mod packed_gemm;
 mod rope;
 
 use crate::backend::{
@@ -44,6 +44,22 @@ impl CpuStorage {
         }
     }
 
+    /// Whether this is a weight in the packed layout.
+    pub(crate) fn is_packed(&self) -> bool {
+        matches!(self, CpuStorage::Packed(_))
+    }
+
+    /// Bytes of data held.
+    #[cfg(test)]
+    pub(crate) fn size_in_bytes(&self) -> usize {
+        match self {
+            CpuStorage::F32(v) => std::mem::size_of_val(v.as_slice()),
+            CpuStorage::BF16(v) => std::mem::size_of_val(v.as_slice()),
+            CpuStorage::I64(v) => std::mem::size_of_val(v.as_slice()),
+            CpuStorage::Packed(p) => p.size_in_bytes(),
+        }
+    }
+
     /// This [n, k] weight in the packed layout (already packed: a copy).
     pub(crate) fn pack_for_linear(&self, n: usize, k: usize) -> Result<CpuStorage> {
         Ok(CpuStorage::Packed(match self {
@@ -61,12 +77,6 @@ impl CpuStorage {
     }
 }
 
-fn cpu(s: &Storage) -> &CpuStorage {
-    match s {
-        Storage::Cpu(c) => c,
-    }
-}
-
 fn bf16_to_f32(v: &[bf16]) -> Vec<f32> {
     use half::slice::HalfFloatSliceExt;
     let mut out = vec![0.0f32; v.len()];
@@ -75,6 +85,17 @@ fn bf16_to_f32(v: &[bf16]) -> Vec<f32> {
 }
 
 impl BackendStorage for CpuStorage {
+    fn into_storage(self) -> Storage {
+        Storage::Cpu(self)
+    }
+
+    fn from_storage(storage: &Storage) -> Option<&Self> {
+        match storage {
+            Storage::Cpu(s) => Some(s),
+            _ => None,
+        }
+    }
+
     fn device(&self) -> Device {
         Device::Cpu
     }
@@ -128,6 +149,17 @@ impl BackendStorage for CpuStorage {
                 )))
             }
         })
+    }
+
+    /// Packs the weight where the packed kernel beats faer for its shape class (measured on the
+    /// model's shapes); elsewhere, and for a weight already packed, keeps it.
+    fn prepare_linear_weight(&self, n: usize, k: usize) -> Result<Option<Self>> {
+        match self {
+            CpuStorage::F32(_) | CpuStorage::BF16(_) if packed_gemm::is_faster_than_faer(n, k) => {
+                self.pack_for_linear(n, k).map(Some)
+            }
+            _ => Ok(None),
+        }
     }
 
     fn matmul(&self, rhs: &Self, d: MatmulDims) -> Result<Self> {
@@ -278,13 +310,6 @@ impl BackendStorage for CpuStorage {
         )))
     }
 
-    fn softmax_rows(&self, row_len: usize) -> Result<Self> {
-        Ok(CpuStorage::F32(norm::softmax_rows(
-            self.f32("softmax")?,
-            row_len,
-        )))
-    }
-
     fn rope(
         &self,
         cos: &Self,
@@ -310,7 +335,7 @@ impl BackendStorage for CpuStorage {
         k: &Self,
         v: &Self,
         dims: AttentionDims,
-        mask: &MaskSpec<'_>,
+        mask: &MaskSpec<'_, Self>,
     ) -> Result<Self> {
         let (q, k, v) = (
             self.f32("attention q")?,
@@ -331,7 +356,7 @@ impl BackendStorage for CpuStorage {
                 k,
                 v,
                 dims,
-                &attention::CpuMask::Visible(cpu(m).f32("attention mask")?),
+                &attention::CpuMask::Visible(m.f32("attention mask")?),
             ),
             MaskSpec::Segments(s) => attention::segment_attention(q, k, v, dims, s),
         };
@@ -466,9 +491,9 @@ impl BackendStorage for CpuStorage {
         })
     }
 
-    fn cat_last(parts: &[&Self], row_lens: &[usize]) -> Result<Self> {
-        let slices = parts
-            .iter()
+    fn cat_last(&self, rest: &[&Self], row_lens: &[usize]) -> Result<Self> {
+        let slices = std::iter::once(self)
+            .chain(rest.iter().copied())
             .map(|p| p.f32("cat"))
             .collect::<Result<Vec<_>>>()?;
         let rows = match (slices.first(), row_lens.first()) {
@@ -485,9 +510,10 @@ impl BackendStorage for CpuStorage {
         Ok(CpuStorage::F32(out))
     }
 
-    fn cat_rows(parts: &[&Self]) -> Result<Self> {
-        match parts.first() {
-            Some(CpuStorage::I64(_)) => {
+    fn cat_rows(&self, rest: &[&Self]) -> Result<Self> {
+        let parts = std::iter::once(self).chain(rest.iter().copied());
+        match self {
+            CpuStorage::I64(_) => {
                 let mut out = Vec::new();
                 for p in parts {
                     out.extend_from_slice(&p.to_i64_vec()?);

@@ -1,4 +1,4 @@
-//! Row normalisations (RMS, LayerNorm, L2, gated RMS) and the row softmax. Statistics are summed
+//! Row normalisations (RMS, LayerNorm, L2, gated RMS) and attention's row softmax. Statistics are summed
 //! in f64: the result is then the exactly rounded f32 that torch's fp32 reductions approximate.
 
 use super::elementwise::silu;
@@ -115,12 +115,4 @@ pub(crate) fn softmax_in_place(row: &mut [f32]) {
     });
     let inv = 1.0 / sums.iter().sum::<f32>();
     row.iter_mut().for_each(|v| *v *= inv);
-}
-
-pub(crate) fn softmax_rows(x: &[f32], row_len: usize) -> Vec<f32> {
-    let mut out = x.to_vec();
-    if row_len > 0 {
-        out.par_chunks_mut(row_len).for_each(softmax_in_place);
-    }
-    out
 }

@@ -314,6 +314,15 @@ impl PackedWeight {
         }
     }
 
+    /// Bytes of the panels (padding included).
+    #[cfg(test)]
+    pub(crate) fn size_in_bytes(&self) -> usize {
+        match &self.panels {
+            Panels::F32(buf) => std::mem::size_of_val(buf.as_slice()),
+            Panels::BF16(v) => std::mem::size_of_val(v.as_slice()),
+        }
+    }
+
     /// Row `row` of W (output feature `row`, all k) into `out`, widened to f32.
     pub(crate) fn row_into(&self, row: usize, out: &mut [f32]) {
         let base = (row / NR) * self.k * NR + row % NR;
