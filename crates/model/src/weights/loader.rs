@@ -149,11 +149,6 @@ impl<'a> WeightHandle<'a> {
         self.loader.device
     }
 
-    /// True when the checkpoint has `name` under this handle.
-    pub fn contains(&self, name: &str) -> bool {
-        self.loader.store.record(&self.path(name)).is_some()
-    }
-
     /// A float weight of the given shape (kept bf16 for matrices under
     /// [`WeightDTypePolicy::KeepBf16Matrices`]). Problems are recorded, and a data-less
     /// placeholder of the expected shape is returned so loading can continue (any op that reads
@@ -227,41 +222,6 @@ impl<'a> WeightHandle<'a> {
             return Ok(absent(&full, shape, device));
         }
         store.load(&full, &device, keep_bf16)
-    }
-
-    /// An integer tensor (e.g. grid sizes); recorded like [`WeightHandle::get`].
-    pub fn get_i64(&self, name: &str, shape: &[usize]) -> Result<Tensor> {
-        let full = self.path(name);
-        let device = self.loader.device;
-        if self.loader.random_seed.is_some() {
-            return Tensor::from_i64(vec![0; shape.iter().product()], shape.to_vec(), &device);
-        }
-        let rec = self.loader.store.record(&full).cloned();
-        let Some(rec) = rec else {
-            self.loader
-                .with_record(|r| r.report.missing.push((full, shape.to_vec())));
-            return Tensor::from_i64(vec![0; shape.iter().product()], shape.to_vec(), &device);
-        };
-        let ok = self.loader.with_record(|r| {
-            r.used.insert(full.clone());
-            if rec.dtype != super::StoredDType::I64 {
-                r.report
-                    .wrong_dtype
-                    .push((full.clone(), "I64".into(), rec.dtype.to_string()));
-                false
-            } else if rec.shape != shape {
-                r.report
-                    .mis_shaped
-                    .push((full.clone(), shape.to_vec(), rec.shape.clone()));
-                false
-            } else {
-                true
-            }
-        });
-        if !ok {
-            return Tensor::from_i64(vec![0; shape.iter().product()], shape.to_vec(), &device);
-        }
-        self.loader.store.load(&full, &device, false)
     }
 }
 

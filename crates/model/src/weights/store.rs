@@ -45,14 +45,14 @@ impl StoredDType {
         }
     }
     /// True for the float types a weight may be stored in.
-    pub fn is_float(&self) -> bool {
+    pub(crate) fn is_float(&self) -> bool {
         matches!(
             self,
             StoredDType::F32 | StoredDType::F16 | StoredDType::BF16
         )
     }
     /// Bytes per element, when known.
-    pub fn size(&self) -> Option<usize> {
+    pub(crate) fn size(&self) -> Option<usize> {
         match self {
             StoredDType::F32 => Some(4),
             StoredDType::F16 | StoredDType::BF16 => Some(2),
@@ -87,7 +87,7 @@ fn truncation_message(header: &[u8], data_len: usize) -> String {
 #[derive(Clone, Debug)]
 pub struct TensorRecord {
     /// Index into the store's files.
-    pub file: usize,
+    file: usize,
     /// On-disk element type.
     pub dtype: StoredDType,
     /// Shape.
@@ -96,25 +96,9 @@ pub struct TensorRecord {
     end: usize,
 }
 
-/// The bytes of one file: memory-mapped from disk, or owned (built in memory).
-enum Backing {
-    Mapped(Mmap),
-    Owned(Vec<u8>),
-}
-
-impl std::ops::Deref for Backing {
-    type Target = [u8];
-    fn deref(&self) -> &[u8] {
-        match self {
-            Backing::Mapped(m) => m,
-            Backing::Owned(v) => v,
-        }
-    }
-}
-
 struct MappedFile {
     path: PathBuf,
-    mmap: Backing,
+    mmap: Mmap,
     data_start: usize,
     metadata: HashMap<String, String>,
 }
@@ -187,55 +171,11 @@ impl SafetensorsStore {
         }
     }
 
-    /// A store over safetensors bytes built in memory (synthetic weights for benchmarks and
-    /// tests); `origin` names it in errors.
-    pub fn from_bytes(bytes: Vec<u8>, origin: &str) -> Result<Self> {
-        let mut store = SafetensorsStore {
-            files: Vec::new(),
-            tensors: BTreeMap::new(),
-        };
-        store.add_backing(Path::new(origin), Backing::Owned(bytes))?;
-        Ok(store)
-    }
-
-    /// Serialises named f32 tensors (row-major data and shape) to safetensors bytes.
-    pub fn serialize_f32(tensors: &[(String, Vec<usize>, Vec<f32>)]) -> Result<Vec<u8>> {
-        let raw: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
-            .iter()
-            .map(|(n, s, d)| {
-                (
-                    n.clone(),
-                    s.clone(),
-                    d.iter().flat_map(|v| v.to_le_bytes()).collect(),
-                )
-            })
-            .collect();
-        let views = raw
-            .iter()
-            .map(|(n, s, b)| {
-                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)
-                    .map(|v| (n.clone(), v))
-                    .map_err(|e| Error::Safetensors {
-                        path: n.clone(),
-                        msg: e.to_string(),
-                    })
-            })
-            .collect::<Result<Vec<_>>>()?;
-        safetensors::serialize(views, None).map_err(|e| Error::Safetensors {
-            path: "(in memory)".into(),
-            msg: e.to_string(),
-        })
-    }
-
     fn add_file(&mut self, path: &Path) -> Result<()> {
         let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
         // SAFETY: the file is opened read-only and never written through this map; a concurrent
         // truncation by another process is outside what we can guard against (as for any mmap).
         let mmap = unsafe { Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
-        self.add_backing(path, Backing::Mapped(mmap))
-    }
-
-    fn add_backing(&mut self, path: &Path, mmap: Backing) -> Result<()> {
         let err = |msg: String| Error::Safetensors {
             path: path.display().to_string(),
             msg,
