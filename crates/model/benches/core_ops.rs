@@ -1,6 +1,7 @@
 //! Core op benchmarks at Qwen3.5-2B shapes on CPU (issue 2): GEMM, the gated delta rule, one
 //! Gated DeltaNet layer and one gated full-attention layer, each against its PyTorch (or
-//! numpy/OpenBLAS) baseline measured in the same run.
+//! numpy/OpenBLAS) baseline measured in the same run; and, without a baseline, GEMM with bf16
+//! weights and on one thread, and the small ops of a Gated DeltaNet layer one by one.
 //!
 //! `cargo bench -p internvla-model --bench core_ops` (set INTERNVLA_PYTHON for the baseline).
 
@@ -12,7 +13,7 @@ use internvla_model::qwen35::{
     GatedAttention, GatedDeltaNet, MultimodalRope, Positions, RopeFrequencies,
 };
 use internvla_model::weights::{synthetic, WeightDTypePolicy};
-use internvla_model::{DeltaRuleMode, Device, Tensor};
+use internvla_model::{DType, DeltaRuleMode, Device, Tensor};
 
 const CPU: Device = Device::Cpu;
 
@@ -41,10 +42,16 @@ fn config_2b() -> TextModelConfig {
 }
 
 fn main() {
+    // The linear shape classes of the model: text MLP up/gate (prefix 100 and 612 tokens) and
+    // down, expert MLP (100 and 50 tokens), vision MLP (512 patches), a wide 8192 output.
     let gemms = [
         (100usize, 2048usize, 6144usize),
         (612, 2048, 6144),
+        (100, 6144, 2048),
         (100, 1024, 3072),
+        (50, 1024, 3072),
+        (512, 1024, 4096),
+        (100, 1024, 8192),
     ];
     let lens = [100usize, 612];
     let mut args = vec![
@@ -80,6 +87,43 @@ fn main() {
                 2.0 * (m * k * n) as f64,
                 || {
                     std::hint::black_box(x.linear(weight, None).expect("linear"));
+                },
+            );
+        }
+    }
+    // bf16-stored weights (`WeightDTypePolicy::KeepBf16Matrices`): widened per block (packed) or
+    // per call (faer); and one thread, against the two of the rest.
+    let one_thread = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("1-thread pool");
+    for (m, k, n) in [(100usize, 2048usize, 6144usize), (100, 1024, 3072)] {
+        let x = random(&[m, k], 1, 1.0);
+        let w = random(&[n, k], 2, 0.02);
+        let w16 = w.to_dtype(DType::BF16).expect("bf16");
+        let packed = w.pack_for_cpu_linear().expect("pack");
+        let packed16 = w16.pack_for_cpu_linear().expect("pack bf16");
+        let flops = 2.0 * (m * k * n) as f64;
+        for (label, weight) in [("packed", &packed16), ("faer", &w16)] {
+            common::bench(
+                &mut c,
+                "gemm_bf16",
+                &format!("{label}_{m}x{k}x{n}"),
+                flops,
+                || {
+                    std::hint::black_box(x.linear(weight, None).expect("linear"));
+                },
+            );
+        }
+        for (label, weight) in [("packed", &packed), ("faer", &w)] {
+            common::bench(
+                &mut c,
+                "gemm_1t",
+                &format!("{label}_{m}x{k}x{n}"),
+                flops,
+                || {
+                    one_thread
+                        .install(|| std::hint::black_box(x.linear(weight, None).expect("linear")));
                 },
             );
         }
@@ -127,6 +171,81 @@ fn main() {
                 gdn.forward(&x, None, DeltaRuleMode::Chunked(64))
                     .expect("gdn layer"),
             );
+        });
+    }
+    // The small ops of one Gated DeltaNet layer at T = 612 (2048 → conv channels 6144, 16
+    // heads of 128), memory-bound: "FLOP" here counts one per element written (the conv: its
+    // 4 multiply-adds and the SiLU, 9).
+    let t = 612;
+    let mixed = random(&[t, 6144], 13, 1.0);
+    let conv_w = random(&[6144, 4], 14, 0.5);
+    let (conv, _) = mixed.causal_conv1d_silu(&conv_w, None).expect("conv");
+    let q = conv
+        .narrow(1, 0, 2048)
+        .and_then(|q| q.reshape([t, 16, 128]))
+        .expect("q");
+    let z = random(&[t * 16, 128], 15, 1.0);
+    let x = random(&[t, 2048], 16, 1.0);
+    let (norm_weight_128, norm_weight_2048) = (
+        random(&[128], 17, 0.1).affine(1.0, 1.0).expect("w"),
+        random(&[2048], 18, 0.1).affine(1.0, 1.0).expect("w"),
+    );
+    let gate_logits = random(&[t, 16], 19, 1.0);
+    let elems = |shape: &[usize]| shape.iter().product::<usize>() as f64;
+    type Op<'a> = Box<dyn Fn() -> Tensor + 'a>;
+    let ops: [(&str, f64, Op); 9] = [
+        (
+            "conv1d_silu_T612x6144",
+            elems(&[t, 6144]) * 9.0,
+            Box::new(|| mixed.causal_conv1d_silu(&conv_w, None).expect("conv").0),
+        ),
+        (
+            "narrow_T612x2048",
+            elems(&[t, 2048]),
+            Box::new(|| conv.narrow(1, 0, 2048).expect("narrow")),
+        ),
+        (
+            "l2_norm_T612x16x128",
+            elems(&[t, 2048]),
+            Box::new(|| q.l2_norm(1e-6).expect("l2")),
+        ),
+        (
+            "gated_rms_norm_T612x16x128",
+            elems(&[t, 2048]),
+            Box::new(|| {
+                z.gated_rms_norm(&z, &norm_weight_128, 1e-6)
+                    .expect("gated norm")
+            }),
+        ),
+        (
+            "sigmoid_T612x16",
+            elems(&[t, 16]),
+            Box::new(|| gate_logits.sigmoid().expect("sigmoid")),
+        ),
+        (
+            "silu_T612x6144",
+            elems(&[t, 6144]),
+            Box::new(|| mixed.silu().expect("silu")),
+        ),
+        (
+            "mul_T612x6144",
+            elems(&[t, 6144]),
+            Box::new(|| mixed.mul(&mixed).expect("mul")),
+        ),
+        (
+            "add_T612x2048",
+            elems(&[t, 2048]),
+            Box::new(|| x.add(&x).expect("add")),
+        ),
+        (
+            "rms_norm_T612x2048",
+            elems(&[t, 2048]),
+            Box::new(|| x.rms_norm(&norm_weight_2048, 1e-6).expect("rms norm")),
+        ),
+    ];
+    for (name, flops, op) in &ops {
+        common::bench(&mut c, "gdn_ops", name, *flops, || {
+            std::hint::black_box(op());
         });
     }
     let attn = synthetic::synthesize(&CPU, 12, WeightDTypePolicy::F32, |w| {

@@ -98,7 +98,6 @@ for_each_backend! {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
 fn delta_rule_inputs(
     rng: &mut Rng,
     len: usize,
