@@ -346,10 +346,6 @@ impl Tensor {
     pub fn add(&self, rhs: &Tensor) -> Result<Tensor> {
         self.binary(rhs, BinaryOp::Add)
     }
-    /// self − rhs (broadcast as in [`Tensor::add`]).
-    pub fn sub(&self, rhs: &Tensor) -> Result<Tensor> {
-        self.binary(rhs, BinaryOp::Sub)
-    }
     /// self · rhs elementwise (broadcast as in [`Tensor::add`]).
     pub fn mul(&self, rhs: &Tensor) -> Result<Tensor> {
         self.binary(rhs, BinaryOp::Mul)

@@ -48,8 +48,6 @@ pub(crate) enum UnaryOp {
 pub(crate) enum BinaryOp {
     /// a + b
     Add,
-    /// a − b
-    Sub,
     /// a · b
     Mul,
 }

@@ -195,9 +195,11 @@ impl Storage {
     /// The CPU backend's packed panels of this [n, k] weight, whatever the shape (a hook for
     /// tests and benchmarks of the packed kernel; model code uses the linear-weight hook).
     pub(crate) fn pack_for_cpu_linear(&self, n: usize, k: usize) -> Result<Storage> {
-        on_backend!(self, "pack_for_cpu_linear", |s| s
-            .pack_for_linear(n, k)
-            .map(Storage::Cpu))
+        match self {
+            Storage::Cpu(s) => s.pack_for_linear(n, k).map(Storage::Cpu),
+            // Another backend answers Error::Unsupported here.
+            Storage::Absent(a) => Err(a.error("pack_for_cpu_linear")),
+        }
     }
 
     /// Whether this is a weight in the CPU backend's packed panel layout.
@@ -381,7 +383,9 @@ impl Storage {
         row_len: usize,
     ) -> Result<Storage> {
         match (self, src) {
-            (Storage::Cpu(t), Storage::Cpu(s)) => t.scatter_rows(rows, s, row_len).map(Storage::Cpu),
+            (Storage::Cpu(t), Storage::Cpu(s)) => {
+                t.scatter_rows(rows, s, row_len).map(Storage::Cpu)
+            }
             (lhs, rhs) => Err(mismatch("scatter_rows", lhs, rhs)),
         }
     }

@@ -58,7 +58,10 @@ fn a_missing_or_mis_shaped_big_weight_is_reported_without_allocating() {
     assert!(!head.weight.is_packed_for_linear());
     // Stored [3, 4], asked for [4096, 4096]: mis-shaped, also no data.
     let proj = root.get("proj.weight", &[4096, 4096]).unwrap();
-    assert_eq!((proj.dims(), proj.storage_bytes()), ([4096, 4096].as_slice(), 0));
+    assert_eq!(
+        (proj.dims(), proj.storage_bytes()),
+        ([4096, 4096].as_slice(), 0)
+    );
     // A tensor that is there loads as usual.
     let bias = root.get_f32("head.bias", &[8]).unwrap();
     assert_eq!(bias.storage_bytes(), 8 * 4);
@@ -109,11 +112,21 @@ fn every_op_that_reads_a_placeholder_fails_naming_it() {
     // Shape-only transforms model code applies at load keep it a placeholder, still data-less
     // and still failing when read.
     let shifted = w.affine(1.0, 1.0).unwrap().exp().unwrap().neg().unwrap();
-    assert_eq!((shifted.dims(), shifted.storage_bytes()), ([4, 4].as_slice(), 0));
+    assert_eq!(
+        (shifted.dims(), shifted.storage_bytes()),
+        ([4, 4].as_slice(), 0)
+    );
     absent_err(shifted.to_vec_f32(), name, "to_vec_f32 after affine");
     let cast = w.to_dtype(crate::DType::BF16).unwrap();
-    assert_eq!((cast.dtype(), cast.storage_bytes()), (crate::DType::BF16, 0));
-    absent_err(x.linear(&cast.prepare_linear_weight().unwrap(), None), name, "prepared");
+    assert_eq!(
+        (cast.dtype(), cast.storage_bytes()),
+        (crate::DType::BF16, 0)
+    );
+    absent_err(
+        x.linear(&cast.prepare_linear_weight().unwrap(), None),
+        name,
+        "prepared",
+    );
 }
 
 #[test]

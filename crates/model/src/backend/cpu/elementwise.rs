@@ -68,7 +68,6 @@ pub(crate) fn binary(lhs: &[f32], rhs: &[f32], op: BinaryOp) -> Vec<f32> {
     let f = move |a: f32, b: f32| -> f32 {
         match op {
             BinaryOp::Add => a + b,
-            BinaryOp::Sub => a - b,
             BinaryOp::Mul => a * b,
         }
     };
