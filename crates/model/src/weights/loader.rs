@@ -1,7 +1,8 @@
 //! [`WeightLoader`] hands out tensors by checkpoint name through [`WeightHandle`]s and records
 //! every mismatch; [`WeightLoader::finish`] turns the record into a [`LoadReport`]. A mismatch
-//! never stops loading half-way: the model gets a zero placeholder so construction can go on and
-//! the report lists all problems together.
+//! never stops loading half-way: the model gets a placeholder of the expected shape that holds no
+//! data (whatever its size) and fails any op that reads it, so construction goes on, the report
+//! lists all problems together, and nothing is ever computed from a weight that was not loaded.
 
 use super::report::LoadReport;
 use super::store::SafetensorsStore;
@@ -148,14 +149,10 @@ impl<'a> WeightHandle<'a> {
         self.loader.device
     }
 
-    /// True when the checkpoint has `name` under this handle.
-    pub fn contains(&self, name: &str) -> bool {
-        self.loader.store.record(&self.path(name)).is_some()
-    }
-
     /// A float weight of the given shape (kept bf16 for matrices under
-    /// [`WeightDTypePolicy::KeepBf16Matrices`]). Problems are recorded, and a zero placeholder
-    /// of the expected shape is returned so loading can continue.
+    /// [`WeightDTypePolicy::KeepBf16Matrices`]). Problems are recorded, and a data-less
+    /// placeholder of the expected shape is returned so loading can continue (any op that reads
+    /// it fails with [`Error::AbsentWeight`]).
     pub fn get(&self, name: &str, shape: &[usize]) -> Result<Tensor> {
         let keep_bf16 =
             self.loader.policy == WeightDTypePolicy::KeepBf16Matrices && shape.len() == 2;
@@ -196,8 +193,8 @@ impl<'a> WeightHandle<'a> {
         let Some(full) = found else {
             let full = self.path(names.first().copied().unwrap_or_default());
             self.loader
-                .with_record(|r| r.report.missing.push((full, shape.to_vec())));
-            return Tensor::zeros(shape.to_vec(), &device);
+                .with_record(|r| r.report.missing.push((full.clone(), shape.to_vec())));
+            return Ok(absent(&full, shape, device));
         };
         let rec = store
             .record(&full)
@@ -222,43 +219,13 @@ impl<'a> WeightHandle<'a> {
             }
         });
         if problem {
-            return Tensor::zeros(shape.to_vec(), &device);
+            return Ok(absent(&full, shape, device));
         }
         store.load(&full, &device, keep_bf16)
     }
+}
 
-    /// An integer tensor (e.g. grid sizes); recorded like [`WeightHandle::get`].
-    pub fn get_i64(&self, name: &str, shape: &[usize]) -> Result<Tensor> {
-        let full = self.path(name);
-        let device = self.loader.device;
-        if self.loader.random_seed.is_some() {
-            return Tensor::from_i64(vec![0; shape.iter().product()], shape.to_vec(), &device);
-        }
-        let rec = self.loader.store.record(&full).cloned();
-        let Some(rec) = rec else {
-            self.loader
-                .with_record(|r| r.report.missing.push((full, shape.to_vec())));
-            return Tensor::from_i64(vec![0; shape.iter().product()], shape.to_vec(), &device);
-        };
-        let ok = self.loader.with_record(|r| {
-            r.used.insert(full.clone());
-            if rec.dtype != super::StoredDType::I64 {
-                r.report
-                    .wrong_dtype
-                    .push((full.clone(), "I64".into(), rec.dtype.to_string()));
-                false
-            } else if rec.shape != shape {
-                r.report
-                    .mis_shaped
-                    .push((full.clone(), shape.to_vec(), rec.shape.clone()));
-                false
-            } else {
-                true
-            }
-        });
-        if !ok {
-            return Tensor::from_i64(vec![0; shape.iter().product()], shape.to_vec(), &device);
-        }
-        self.loader.store.load(&full, &device, false)
-    }
+/// The placeholder of a weight that is not loaded (f32, as a loaded float weight is by default).
+fn absent(name: &str, shape: &[usize], device: Device) -> Tensor {
+    Tensor::absent_weight(name, shape.to_vec(), crate::DType::F32, device)
 }
