@@ -186,17 +186,15 @@ pub fn to_numpy_i64<'py>(
 
 /// A `dict` argument, or a type error naming `what`.
 pub fn dict<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
-    obj.cast::<pyo3::types::PyDict>()
-        .map(|d| d.clone())
-        .map_err(|_| {
-            raise(
-                Kind::InputType,
-                format!(
-                    "{what} must be a dict of camera name → uint8 array [H, W, 3], got {}",
-                    type_name(obj)
-                ),
-            )
-        })
+    obj.cast::<pyo3::types::PyDict>().cloned().map_err(|_| {
+        raise(
+            Kind::InputType,
+            format!(
+                "{what} must be a dict of camera name → uint8 array [H, W, 3], got {}",
+                type_name(obj)
+            ),
+        )
+    })
 }
 
 /// A `str` argument, or a type error naming `what`.

@@ -274,10 +274,18 @@ impl VisionTower {
             .reshape([vh, patch_dim])?;
         let bias = pe.get_f32("bias", &[vh])?;
         let side = (cfg.num_position_embeddings as f64).sqrt() as usize;
-        let pos_table = w
+        // The table is interpolated on the host per grid. A weight the checkpoint lacks is a
+        // data-less placeholder the load report lists with every other problem; the tower is then
+        // never run, so an empty table stands in for it here.
+        let pos_table = match w
             .pp("pos_embed")
             .get_f32("weight", &[cfg.num_position_embeddings, vh])?
-            .to_vec_f32()?;
+            .to_vec_f32()
+        {
+            Ok(table) => table,
+            Err(Error::AbsentWeight { .. }) => Vec::new(),
+            Err(e) => return Err(e),
+        };
         let blocks = (0..cfg.depth)
             .map(|i| VisionBlock::load(&w.pp("blocks").pp(i), cfg))
             .collect::<Result<Vec<_>>>()?;

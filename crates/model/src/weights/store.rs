@@ -52,7 +52,7 @@ impl StoredDType {
         )
     }
     /// Bytes per element, when known.
-    pub(crate) fn size(&self) -> Option<usize> {
+    pub fn size(&self) -> Option<usize> {
         match self {
             StoredDType::F32 => Some(4),
             StoredDType::F16 | StoredDType::BF16 => Some(2),

@@ -315,9 +315,11 @@ impl ChannelDecoder {
                     "position" => &m.position,
                     "velocity" => &m.velocity,
                     "effort" => &m.effort,
-                    other => return Err(format!(
+                    other => {
+                        return Err(format!(
                         "field \"{other}\" is not a JointState field (position, velocity, effort)"
-                    )),
+                    ))
+                    }
                 };
                 Ok((by_names(&m.name, values, src)?, m.header.stamp.ns()))
             }
