@@ -14,7 +14,6 @@ JSON round trip); the model's own preprocessing is inside `total`.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 from pathlib import Path
@@ -28,10 +27,9 @@ BUNDLE = Path(__file__).resolve().parents[3] / "tests" / "fixtures" / "policy" /
 # Read off crates/pybridge/src/arrays.rs (`rgb_image` → `values`) and policy.rs (`observation`):
 COPIES = {
     "C-contiguous uint8": (1, "readonly().as_slice() then .to_vec() into the RgbImage's Vec<u8>"),
-    "non-contiguous uint8": (1, "as_array().iter().copied().collect() into the Vec<u8> (an IxDyn "
-                                "element-by-element walk: the slow line above)"),
-    "Fortran-ordered uint8": (1, "as_slice() is Ok for F-contiguous arrays too: copied in memory order, i.e. "
-                                 "scrambled (bug, see tests/test_arrays.py)"),
+    "non-contiguous uint8": (2, "numpy.ascontiguousarray (numpy's strided copy), then .to_vec() into the "
+                                "Vec<u8>"),
+    "Fortran-ordered uint8": (2, "as non-contiguous: numpy puts it in C order first, then .to_vec()"),
 }
 AFTER = ("the Observation borrows that RgbImage (no further byte copy); the model's preprocessing then "
          "converts it to float (RgbImage::to_float, inside timings_ms) — a conversion, not a copy")
@@ -92,11 +90,6 @@ def main() -> None:
         policy.infer(images, state, task, seed=0)
 
     chunk = policy.infer(images, state, task, seed=0)
-    header_json = json.dumps(chunk.header)
-    t0 = time.perf_counter()
-    for _ in range(1000):
-        json.loads(header_json)
-    header_us = (time.perf_counter() - t0) * 1e3
 
     print(f"internvla {internvla.__version__} ({internvla._native.__file__})")
     print(f"bundle {args.bundle.name}: {len(cameras)} views of {args.size}×{args.size}×3 uint8 "
@@ -107,11 +100,10 @@ def main() -> None:
     print(f"  non-contiguous views  {summary(measure(policy, strided, state, task, args.n))}")
     print(f"  of which reading the arguments ≈ {read_us(policy, images, state, task):.1f} µs contiguous, "
           f"{read_us(policy, strided, state, task):.1f} µs non-contiguous (best of a call refused right after")
-    print("    reading them: noise= and seed= both), and json.loads of the header alone (warm) ≈ "
-          f"{header_us:.1f} µs (the header goes Rust → JSON text → dict)")
+    print("    reading them: noise= and seed= both); the header dict is built in Rust")
     print("copies of each image between numpy and the model (crates/pybridge/src/arrays.rs):")
     for layout, (count, how) in COPIES.items():
-        print(f"  {layout:<22} {count} copy: {how}")
+        print(f"  {layout:<22} {count} cop{'y' if count == 1 else 'ies'}: {how}")
     print(f"  then {AFTER}")
     print("results: actions / actions_model are numpy arrays that own the Rust Vec<f32> (no copy)")
 
