@@ -29,5 +29,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<text::PromptBuilder>()?;
     m.add_class::<text::FastTokenizer>()?;
     m.add_function(wrap_pyfunction!(text::state_bins, m)?)?;
+    m.add_function(wrap_pyfunction!(policy::replay, m)?)?;
     Ok(())
 }

@@ -354,3 +354,66 @@ impl Policy {
         )
     }
 }
+
+/// Replays one MCAP episode (a `.mcap` file or a rosbag2 directory) through a policy bundle,
+/// exactly as `internvla infer EPISODE --bundle BUNDLE` does (same alignment, seeds, outputs and
+/// metrics): writes `out` (default `STEM.internvla.mcap` in the current directory), its
+/// `.metrics.json` and `.png`, and returns {"out", "metrics_path", "plot_path", "metrics"}.
+/// `embodiment` must carry the `[mcap]` map (default: the bundle's). The GIL is released.
+#[pyfunction]
+#[pyo3(signature = (episode, bundle, *, embodiment=None, out=None, every=None, seed=None, vlm=None))]
+#[allow(clippy::too_many_arguments)] // the Python signature
+pub fn replay<'py>(
+    py: Python<'py>,
+    episode: PathBuf,
+    bundle: PathBuf,
+    embodiment: Option<PathBuf>,
+    out: Option<PathBuf>,
+    every: Option<usize>,
+    seed: Option<&Bound<'py, PyAny>>,
+    vlm: Option<PathBuf>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let seed = seed_arg(seed)?.unwrap_or(0);
+    if every == Some(0) {
+        return Err(raise(Kind::Input, "every must be at least 1"));
+    }
+    let report = py
+        .detach(
+            || -> internvla_runtime::Result<internvla_runtime::episode::ReplayReport> {
+                let embodiment = embodiment
+                    .as_deref()
+                    .map(Embodiment::from_path)
+                    .transpose()?;
+                let bundle = Bundle::open(&bundle, vlm.as_deref())?;
+                let options = PolicyOptions {
+                    embodiment,
+                    ..Default::default()
+                };
+                let policy = RtPolicy::load(&bundle, options)?;
+                let replay_options = internvla_runtime::episode::ReplayOptions {
+                    every,
+                    seed,
+                    out,
+                    dump_observations: None,
+                };
+                internvla_runtime::episode::replay(
+                    &policy,
+                    &episode,
+                    &replay_options,
+                    &mut |_, _| {},
+                )
+            },
+        )
+        .map_err(runtime)?;
+    let metrics = serde_json::to_string(&report.metrics)
+        .map_err(|e| raise(Kind::Model, format!("metrics: {e}")))?;
+    let out = PyDict::new(py);
+    out.set_item("out", report.out)?;
+    out.set_item("metrics_path", report.metrics_path)?;
+    out.set_item("plot_path", report.plot_path)?;
+    out.set_item(
+        "metrics",
+        py.import("json")?.call_method1("loads", (metrics,))?,
+    )?;
+    Ok(out)
+}

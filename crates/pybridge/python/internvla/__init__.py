@@ -26,6 +26,7 @@ from ._native import (
     PromptBuilder,
     Qwen35,
     __version__,
+    replay,
     state_bins,
 )
 
@@ -42,5 +43,6 @@ __all__ = [
     "PromptBuilder",
     "Qwen35",
     "__version__",
+    "replay",
     "state_bins",
 ]

@@ -110,3 +110,16 @@ class FastTokenizer:
     def save(self, dir: _Path) -> None: ...
     @property
     def vocab_size(self) -> int: ...
+
+def replay(
+    episode: _Path,
+    bundle: _Path,
+    *,
+    embodiment: _Path | None = None,
+    out: _Path | None = None,
+    every: int | None = None,
+    seed: int | None = None,
+    vlm: _Path | None = None,
+) -> dict[str, Any]:
+    """One MCAP episode through a bundle, exactly as `internvla infer`: writes the output MCAP,
+    metrics JSON and plot; returns {"out", "metrics_path", "plot_path", "metrics"}."""

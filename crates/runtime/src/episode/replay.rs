@@ -133,6 +133,7 @@ pub fn replay(
     options: &ReplayOptions,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<ReplayReport> {
+    let files = EpisodeFiles::open(episode)?;
     let map = map_of(policy, episode)?;
     let out = options.out.clone().unwrap_or_else(|| default_out(episode));
     let metrics_path = sibling(&out, ".metrics.json");
@@ -146,7 +147,6 @@ pub fn replay(
         }
     }
     // 1. Read and align.
-    let files = EpisodeFiles::open(episode)?;
     let streams = files.streams(&map)?;
     let alignment = align(&streams, &map)?;
     let obs = &alignment.observations;
