@@ -261,3 +261,80 @@ impl Metrics {
         s
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hand_computed_errors_seams_grippers_and_latency() {
+        // Two chunks of horizon 3, 2 executed each, over 4 observations; joint 1 is a gripper.
+        let a = vec![vec![1.0f32, 1.0], vec![2.0, 0.0], vec![9.0, 9.0]];
+        let b = vec![vec![2.5f32, 0.0], vec![4.0, 1.0], vec![5.0, 1.0]];
+        let chunks = [
+            ChunkRun {
+                observation: 0,
+                actions: &a,
+                total_ms: 100.0,
+                clipped: 1,
+            },
+            ChunkRun {
+                observation: 2,
+                actions: &b,
+                total_ms: 20.0,
+                clipped: 2,
+            },
+        ];
+        let recorded = vec![
+            Some(vec![1.0, 1.0]),
+            Some(vec![1.0, 1.0]),
+            Some(vec![3.0, 0.0]),
+            None,
+        ];
+        let m = compute(&chunks, &recorded, 2, &["x".into(), "grip".into()], &[1]);
+        // Executed pairs: (1,1)-(1,1), (2,0)-(1,1), (2.5,0)-(3,0); obs 3 has no recording.
+        // Squared errors: x [0, 1, 0.25], grip [0, 1, 0] → per joint mean over 3 pairs.
+        assert!((m.per_joint[0].mse - 1.25 / 3.0).abs() < 1e-12);
+        assert!((m.per_joint[1].mse - 1.0 / 3.0).abs() < 1e-12);
+        assert!((m.mse.unwrap() - (1.25 / 3.0 + 1.0 / 3.0) / 2.0).abs() < 1e-12);
+        assert!((m.mae.unwrap() - ((1.5 / 3.0) + (1.0 / 3.0)) / 2.0).abs() < 1e-12);
+        // Mean recorded action (5/3, 2/3): the mean predictor's squared error.
+        let mean_sq = ((1.0f64 - 5.0 / 3.0).powi(2) * 2.0
+            + (3.0f64 - 5.0 / 3.0).powi(2)
+            + (1.0f64 - 2.0 / 3.0).powi(2) * 2.0
+            + (2.0f64 / 3.0).powi(2))
+            / 6.0;
+        assert!((m.mse_mean_predictor.unwrap() - mean_sq).abs() < 1e-12);
+        // First actions: (1,1) vs (1,1) → 0; (2.5,0) vs (3,0) → 0.125.
+        assert!((m.first_action_mse.unwrap() - 0.0625).abs() < 1e-12);
+        // Horizon index 2 of chunk 0 meets obs 2: (9,9) vs (3,0) → (36 + 81) / 2.
+        assert!((m.per_horizon_mse[2].unwrap() - 58.5).abs() < 1e-12);
+        // Seam: last executed of chunk 0 (2,0) → first of chunk 1 (2.5,0): max |Δ| 0.5.
+        assert!((m.seam_jump.max - 0.5).abs() < 1e-6 && (m.seam_jump.mean - 0.5).abs() < 1e-6);
+        // Gripper > 0.5 agrees on pairs 1 and 3, not 2.
+        assert!((m.gripper_agreement.unwrap() - 2.0 / 3.0).abs() < 1e-12);
+        // Latency after the warm-up chunk only; clip counts add up.
+        assert_eq!(
+            (m.latency_ms.p50, m.clip_count, m.nan_count, m.chunks),
+            (20.0, 3, 0, 2)
+        );
+    }
+
+    #[test]
+    fn without_recorded_actions_there_are_no_errors() {
+        let a = vec![vec![f32::NAN, 1.0]];
+        let chunks = [ChunkRun {
+            observation: 0,
+            actions: &a,
+            total_ms: 5.0,
+            clipped: 0,
+        }];
+        let m = compute(&chunks, &[None], 1, &[], &[]);
+        assert_eq!(
+            (m.mse, m.mae, m.first_action_mse, m.nan_count),
+            (None, None, None, 1)
+        );
+        assert_eq!(m.per_joint.len(), 0);
+        assert!(m.table().contains("mse -"));
+    }
+}
