@@ -1,24 +1,28 @@
 #!/usr/bin/env bash
 # Creates the Python reference environment (pinned torch + transformers) used by the golden-fixture
 # scripts and the Rust-vs-PyTorch tests, with python/training installed editable (the packages
-# internvla_training and internvla_ref). Idempotent: re-running only installs what changed.
+# internvla_training and internvla_ref) with its extra `ray` (the Ray runner of
+# `python -m internvla_training eval`). Idempotent: re-running only installs what changed.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 venv="${INTERNVLA_VENV:-$root/.venv}"
 pkg="$root/python/training"
 req="$pkg/requirements.txt"
+extras="ray"
 if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
 fi
 stamp="$venv/.requirements.sha256"
-# The pins and the package metadata; the package's code needs no reinstall (editable).
-want="$(cat "$req" "$pkg/pyproject.toml" | sha256sum | cut -d' ' -f1)"
+# The pins, the package metadata (the extras' pins) and the extras installed; the package's code
+# needs no reinstall (editable).
+want="$( (cat "$req" "$pkg/pyproject.toml"; echo "extras=$extras") | sha256sum | cut -d' ' -f1)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ] \
-  || ! "$venv/bin/python" -I -c "import internvla_training" 2>/dev/null; then
+  || ! "$venv/bin/python" -I -c "import internvla_training, ray" 2>/dev/null; then
   "$venv/bin/python" -m pip install -q --upgrade pip
   "$venv/bin/python" -m pip install -q -r "$req"
-  # --no-deps: the requirements above are the pins.
-  "$venv/bin/python" -m pip install -q --no-deps -e "$pkg"
+  # The requirements above are the pins (already met here); the extras bring their own pins and
+  # whatever those need.
+  "$venv/bin/python" -m pip install -q -e "$pkg[$extras]"
   echo "$want" > "$stamp"
 fi
 echo "python env ready: $venv"
