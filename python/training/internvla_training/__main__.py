@@ -3,11 +3,14 @@
     python -m internvla_training fixtures tokenize|qwen35|vision|policy [ARGS …]
     python -m internvla_training fixtures all
     python -m internvla_training validate --bundle DIR --image NAME=PATH … --state v,… --task TEXT [ARGS …]
+    python -m internvla_training eval --bundle DIR --episodes PATH … --out DIR [--ray local|ADDRESS] [ARGS …]
 
 `fixtures NAME` runs one generator of tests/fixtures/ with its own options (`fixtures NAME --help`);
 `fixtures all` runs the four in dependency order with their defaults. `validate` runs the Rust module
 (`internvla`, installed in this Python) and the PyTorch reference on one observation and prints the max
-|Δ| per tap (`validate --help`); its exit status is non-zero when a tap exceeds the budget.
+|Δ| per tap (`validate --help`); its exit status is non-zero when a tap exceeds the budget. `eval`
+replays many episodes (`internvla.replay`), in this process or on Ray actors, into per-episode outputs
+and a summary.json (`eval --help`); its exit status is non-zero when an episode failed.
 """
 
 from __future__ import annotations
@@ -38,11 +41,17 @@ def main(argv: list[str] | None = None) -> None:
     fixtures.add_argument("args", nargs=argparse.REMAINDER, help="options of the generator")
     commands.add_parser("validate", add_help=False, help="Rust module vs PyTorch reference, tap by tap",
                         description="Options after `validate` go to it (`validate --help`).")
+    commands.add_parser("eval", add_help=False, help="replay many episodes (optionally on Ray), with a summary",
+                        description="Options after `eval` go to it (`eval --help`).")
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["validate"]:
         from . import validate
 
         raise SystemExit(validate.main(argv[1:]))
+    if argv[:1] == ["eval"]:
+        from .eval import main as eval_main
+
+        raise SystemExit(eval_main(argv[1:]))
     ns = parser.parse_args(argv)
     if ns.command == "fixtures":
         run_fixtures(ns.name, ns.args)
