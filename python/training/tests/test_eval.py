@@ -2,7 +2,8 @@
 local Ray cluster (`--ray local`, started and stopped by the eval), with a summary.
 
 What is checked:
-- sequential and `--ray local --workers 2` give the same per-episode outputs ("comparable": every byte
+- sequential and `--ray local --workers 2` (--every 10: several chunks, seeds S + k) give the same
+  per-episode outputs ("comparable": every byte
   of the output MCAP's messages and metadata and of the metrics, except the measured wall times, i.e.
   /internvla/chunk's `timings_ms` and the metrics' `latency_ms`), the same names, and a summary whose
   aggregate is the observation-weighted mean; both workers take episodes; the outputs are those of
@@ -64,6 +65,7 @@ BUNDLE = fx.BUNDLE
 FIXTURE_EPISODE = fx.FIXTURE_DIR / "episode.mcap"
 EMBODIMENT = fx.FIXTURE_DIR / "embodiment.toml"
 SEED = 4242
+EVERY = 10  # several chunks per episode (seeds S, S+1, …) in the sequential-vs-Ray comparison
 TIMEOUT_S = 300
 HOUR_NS = 3_600 * 10**9
 
@@ -133,7 +135,7 @@ def episodes(tmp_path_factory) -> list[Path]:
 @pytest.fixture(scope="module")
 def sequential(episodes, tmp_path_factory) -> dict:
     out = tmp_path_factory.mktemp("sequential")
-    status, summary = eval_in_process([episodes[0].parent], out)
+    status, summary = eval_in_process([episodes[0].parent], out, "--every", EVERY)
     return dict(status=status, summary=summary, out=out)
 
 
@@ -158,8 +160,11 @@ def test_sequential_summary(sequential, episodes):
     for key in ("mse", "mae", "mse_mean_predictor", "first_action_mse"):
         want_v = sum(m[key] * w for m, w in zip(metrics, weights)) / sum(weights)
         assert agg[key] == pytest.approx(want_v, rel=1e-12), key
-    assert agg["chunks"] == sum(m["chunks"] for m in metrics)
+    assert agg["chunks"] == sum(m["chunks"] for m in metrics) == 4 + 2 + 3 + 2
     assert summary["bundle_hash"] == read_mcap(out / "ep_0.internvla.mcap").metadata["internvla"]["bundle_hash"]
+    for p, n in zip(episodes, (4, 2, 3, 2), strict=True):  # each episode's chunk k gets the seed S + k
+        seeds = [c["seed"] for c in comparable(out / f"{p.stem}.internvla.mcap")["chunks"]]
+        assert seeds == [SEED + k for k in range(n)], f"{p.name}: chunk seeds {seeds}"
     t = summary["timing"]
     assert t["episodes_run"] == 4 and t["replay_s"] > 0 and 0 < t["model_s"] <= t["replay_s"]
     img = Image.open(out / "summary.png")
@@ -169,7 +174,8 @@ def test_sequential_summary(sequential, episodes):
 def test_ray_local_matches_sequential(sequential, episodes, tmp_path):
     need_ray()
     out = tmp_path / "ray"
-    result = eval_cli([episodes[0].parent / "ep_*.mcap"], out, "--ray", "local", "--workers", 2, "--json")
+    result = eval_cli([episodes[0].parent / "ep_*.mcap"], out, "--every", EVERY, "--ray", "local", "--workers", 2,
+                      "--json")
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     summary = json.loads(result.stdout)
     assert summary == json.loads((out / "summary.json").read_text()), "--json printed something else than summary.json"
@@ -190,7 +196,8 @@ def test_outputs_are_the_clis(internvla_bin, sequential, episodes, tmp_path):
     ep = episodes[1]
     out = tmp_path / "cli.internvla.mcap"
     result = subprocess.run([internvla_bin, "infer", str(ep), "--bundle", str(BUNDLE), "--embodiment", str(EMBODIMENT),
-                             "--out", str(out), "--seed", str(SEED)], capture_output=True, text=True, timeout=TIMEOUT_S)
+                             "--out", str(out), "--seed", str(SEED), "--every", str(EVERY)],
+                            capture_output=True, text=True, timeout=TIMEOUT_S)
     assert result.returncode == 0, result.stderr[-3000:]
     same_outputs(sequential["out"] / f"{ep.stem}.internvla.mcap", out, "eval vs internvla infer")
 
