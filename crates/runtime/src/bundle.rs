@@ -36,6 +36,7 @@ pub struct Bundle {
 
 fn not_found(path: &Path, msg: impl Into<String>) -> RuntimeError {
     RuntimeError::NotFound {
+        what: "bundle",
         path: path.display().to_string(),
         msg: msg.into(),
     }

@@ -27,10 +27,12 @@ pub enum RuntimeError {
         /// What is wrong.
         msg: String,
     },
-    /// A bundle file or directory that does not exist.
-    #[error("bundle {path}: {msg}")]
+    /// A bundle or episode file or directory that does not exist.
+    #[error("{what} {path}: {msg}")]
     NotFound {
-        /// The bundle directory or file.
+        /// "bundle" or "episode".
+        what: &'static str,
+        /// The directory or file.
         path: String,
         /// What is missing.
         msg: String,

@@ -80,6 +80,7 @@ impl EpisodeFiles {
             vec![path.to_path_buf()]
         } else {
             return Err(RuntimeError::NotFound {
+                what: "episode",
                 path: path.display().to_string(),
                 msg: "no such episode file or directory".into(),
             });
