@@ -22,5 +22,7 @@ scripts/test-pybridge.sh
 
 echo "== python tests (Rust CLI and module vs transformers / the PyTorch reference)"
 export INTERNVLA_BIN="$root/target/debug/internvla"
-cargo build -p internvla-cli --locked
+# `cargo test --workspace` built it (the CLI's own tests run it); a separate `cargo build -p`
+# would resolve features differently and rebuild the model crates.
+[ -x "$INTERNVLA_BIN" ] || cargo build -p internvla-cli --locked
 "$INTERNVLA_PYTHON" -m pytest python/training/tests -q

@@ -314,6 +314,27 @@ impl Policy {
         Ok(out)
     }
 
+    /// Replays one MCAP episode through this loaded policy, as `internvla.replay` does with a
+    /// bundle (same outputs and metrics), without loading it again. Its embodiment must carry
+    /// the `[mcap]` map.
+    #[pyo3(signature = (episode, *, out=None, every=None, seed=None))]
+    fn replay<'py>(
+        &self,
+        py: Python<'py>,
+        episode: PathBuf,
+        out: Option<PathBuf>,
+        every: Option<usize>,
+        seed: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let options = replay_options(out, every, seed)?;
+        let report = py
+            .detach(|| {
+                internvla_runtime::episode::replay(&self.inner, &episode, &options, &mut |_, _| {})
+            })
+            .map_err(runtime)?;
+        report_dict(py, report)
+    }
+
     /// Raw state width the policy expects.
     #[getter]
     fn state_dim(&self) -> usize {
@@ -373,10 +394,7 @@ pub fn replay<'py>(
     seed: Option<&Bound<'py, PyAny>>,
     vlm: Option<PathBuf>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let seed = seed_arg(seed)?.unwrap_or(0);
-    if every == Some(0) {
-        return Err(raise(Kind::Input, "every must be at least 1"));
-    }
+    let options = replay_options(out, every, seed)?;
     let report = py
         .detach(
             || -> internvla_runtime::Result<internvla_runtime::episode::ReplayReport> {
@@ -385,26 +403,39 @@ pub fn replay<'py>(
                     .map(Embodiment::from_path)
                     .transpose()?;
                 let bundle = Bundle::open(&bundle, vlm.as_deref())?;
-                let options = PolicyOptions {
+                let policy_options = PolicyOptions {
                     embodiment,
                     ..Default::default()
                 };
-                let policy = RtPolicy::load(&bundle, options)?;
-                let replay_options = internvla_runtime::episode::ReplayOptions {
-                    every,
-                    seed,
-                    out,
-                    dump_observations: None,
-                };
-                internvla_runtime::episode::replay(
-                    &policy,
-                    &episode,
-                    &replay_options,
-                    &mut |_, _| {},
-                )
+                let policy = RtPolicy::load(&bundle, policy_options)?;
+                internvla_runtime::episode::replay(&policy, &episode, &options, &mut |_, _| {})
             },
         )
         .map_err(runtime)?;
+    report_dict(py, report)
+}
+
+fn replay_options(
+    out: Option<PathBuf>,
+    every: Option<usize>,
+    seed: Option<&Bound<'_, PyAny>>,
+) -> PyResult<internvla_runtime::episode::ReplayOptions> {
+    if every == Some(0) {
+        return Err(raise(Kind::Input, "every must be at least 1"));
+    }
+    Ok(internvla_runtime::episode::ReplayOptions {
+        every,
+        seed: seed_arg(seed)?.unwrap_or(0),
+        out,
+        dump_observations: None,
+    })
+}
+
+/// A replay report as {"out", "metrics_path", "plot_path", "metrics"}.
+fn report_dict(
+    py: Python<'_>,
+    report: internvla_runtime::episode::ReplayReport,
+) -> PyResult<Bound<'_, PyDict>> {
     let metrics = serde_json::to_string(&report.metrics)
         .map_err(|e| raise(Kind::Model, format!("metrics: {e}")))?;
     let out = PyDict::new(py);

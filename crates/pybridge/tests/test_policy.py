@@ -145,3 +145,26 @@ def test_taps_match_golden_intermediates(policies, goldens, case):
     for name, want in pairs.items():
         d = max_abs(taps[name], want)
         assert d <= TAP_TOL, f"{case}: {name} |Δ| {d:.3e}"
+
+
+def test_replay_on_a_loaded_policy_equals_the_bundle_replay(tmp_path):
+    """Policy.replay and internvla.replay run the same path: identical outputs but the wall times."""
+    import json
+
+    import internvla
+
+    root = Path(__file__).resolve().parents[3]
+    bundle = root / "tests/fixtures/policy/tiny_a15_f32"
+    episode = root / "tests/fixtures/episodes/panda_tiny/episode.mcap"
+    embodiment = root / "tests/fixtures/episodes/panda_tiny/embodiment.toml"
+    a = internvla.replay(episode, bundle, embodiment=embodiment, out=tmp_path / "a.internvla.mcap", seed=3)
+    policy = internvla.Policy.load(bundle, embodiment=embodiment)
+    b = policy.replay(episode, out=tmp_path / "b.internvla.mcap", seed=3)
+    strip = lambda m: {k: v for k, v in m.items() if k not in ("latency_ms", "episode")}
+    assert strip(a["metrics"]) == strip(b["metrics"])
+    assert json.loads(a["metrics_path"].read_text())["mse"] == b["metrics"]["mse"]
+    assert a["plot_path"].read_bytes() == b["plot_path"].read_bytes()
+    with pytest.raises(internvla.AssetNotFoundError, match="episode"):
+        policy.replay(tmp_path / "missing.mcap")
+    with pytest.raises(internvla.InputError, match="every"):
+        policy.replay(episode, every=0)

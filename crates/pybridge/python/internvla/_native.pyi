@@ -59,6 +59,9 @@ class Policy:
         noise: _FloatArray | None = None,
         seed: int | None = None,
     ) -> dict[str, npt.NDArray[np.float32]]: ...
+    def replay(
+        self, episode: _Path, *, out: _Path | None = None, every: int | None = None, seed: int | None = None
+    ) -> dict[str, Any]: ...
     @property
     def state_dim(self) -> int: ...
     @property

@@ -55,8 +55,8 @@ class EpisodeWorker:
         self._internvla = internvla
         self.bundle, self.embodiment, self.seed, self.every = bundle, embodiment, seed, every
         start = time.perf_counter()
-        # Loaded once per worker. internvla.replay still opens the bundle per episode; when the module
-        # gains a replay on a loaded Policy, `_replay` becomes that one call on self.policy.
+        # Loaded once per worker; every episode replays on it (Policy.replay = internvla.replay
+        # without loading the bundle again).
         self.policy = internvla.Policy.load(bundle, embodiment=embodiment)
         self.load_s = time.perf_counter() - start
 
@@ -65,8 +65,7 @@ class EpisodeWorker:
                 "load_s": self.load_s}
 
     def _replay(self, job: Job) -> dict:
-        return self._internvla.replay(job.episode, self.bundle, embodiment=self.embodiment, out=job.out,
-                                      every=self.every, seed=self.seed)
+        return self.policy.replay(job.episode, out=job.out, every=self.every, seed=self.seed)
 
     def run(self, job: Job) -> dict:
         base = {"episode": job.episode, "attempt": job.attempt, "pid": os.getpid(), "host": socket.gethostname()}
