@@ -3,18 +3,46 @@
 //! 1. q_proj(x) per head = [query (hd) | gate (hd)] (interleaved per head, not two flat halves)
 //! 2. q = q_norm(query), k = k_norm(k_proj(x)) (zero-centered RMSNorms), v = v_proj(x)
 //! 3. partial RoPE on the first rotary_dim dims of q and k
-//! 4. GQA softmax(q kᵀ / √hd) v, causal over [cache ; new]
+//! 4. GQA softmax(q kᵀ / √hd) v over [cache ; new], masked by the [`AttentionScope`] (causal for
+//!    the language model)
 //! 5. o_proj(out ⊙ sigmoid(gate))
 //!
 //! The projections and the output are separate methods so the MoT expert can attend over the
 //! VLM's cached K/V with its own mask.
 
 use super::cache::HybridCache;
-use super::text::AttentionScope;
 use crate::config::TextModelConfig;
 use crate::nn::{Linear, RmsNorm};
 use crate::weights::WeightHandle;
 use crate::{AttentionMask, Result, Tensor};
+
+/// Which keys the new tokens' queries see in the full-attention layers: the cached ones (a
+/// prefix, if any) and some of the new ones.
+#[derive(Clone, Copy, Debug, Default)]
+pub enum AttentionScope<'a> {
+    /// The language model: every cached key, and the new keys up to the query's own.
+    #[default]
+    Causal,
+    /// Every cached and every new key (the expert's foresight or action block, which sees the
+    /// prefix and itself bidirectionally).
+    Full,
+    /// An explicit visibility [new, cached + new], 1 visible, 0 hidden (the official block-causal
+    /// suffix mask, where foresight rows do not see action rows).
+    Explicit(&'a Tensor),
+}
+
+impl<'a> AttentionScope<'a> {
+    /// The attention mask for `queries` new tokens over `keys` keys (cached + new).
+    pub(crate) fn mask(self, queries: usize, keys: usize) -> AttentionMask<'a> {
+        match self {
+            AttentionScope::Causal => AttentionMask::Causal {
+                offset: keys - queries,
+            },
+            AttentionScope::Full => AttentionMask::None,
+            AttentionScope::Explicit(visible) => AttentionMask::Visible(visible),
+        }
+    }
+}
 
 /// `self_attn` of one layer.
 #[derive(Clone, Debug)]

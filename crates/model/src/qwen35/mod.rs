@@ -10,12 +10,12 @@ mod mlp;
 
 mod text;
 
-pub use attention::{AttentionInputs, GatedAttention};
+pub use attention::{AttentionInputs, AttentionScope, GatedAttention};
 pub use cache::{HybridCache, LayerCache};
 pub use gdn::GatedDeltaNet;
 pub use mlp::Mlp;
 
-pub use text::{AttentionScope, DecoderLayer, ForwardContext, Qwen35TextModel, TextModelOptions};
+pub use text::{DecoderLayer, ForwardContext, Qwen35TextModel, TextModelOptions};
 
 use crate::config::{Qwen35Config, TextModelConfig};
 use crate::weights::{LoadReport, SafetensorsStore, WeightDTypePolicy, WeightLoader};

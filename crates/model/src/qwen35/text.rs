@@ -6,7 +6,7 @@
 //! the expert is the same stack without embeddings, continuing a [`HybridCache`] that holds the
 //! VLM prefix's K/V, with the attention scope chosen by the [`ForwardContext`].
 
-use super::attention::GatedAttention;
+use super::attention::{AttentionScope, GatedAttention};
 use super::cache::HybridCache;
 use super::gdn::GatedDeltaNet;
 use super::mlp::Mlp;
@@ -14,7 +14,7 @@ use crate::config::{LayerType, TextModelConfig};
 use crate::nn::RmsNorm;
 use crate::rope::{MultimodalRope, Positions, RopeFrequencies};
 use crate::weights::WeightHandle;
-use crate::{AttentionMask, DeltaRuleMode, Device, Result, Taps, Tensor};
+use crate::{DeltaRuleMode, Device, Result, Taps, Tensor};
 
 /// Options of the text model's numerics.
 #[derive(Clone, Copy, Debug)]
@@ -32,21 +32,6 @@ impl Default for TextModelOptions {
             rope_frequencies: RopeFrequencies::Exact,
         }
     }
-}
-
-/// Which keys the new tokens' queries see in the full-attention layers: the cached ones (a
-/// prefix, if any) and some of the new ones.
-#[derive(Clone, Copy, Debug, Default)]
-pub enum AttentionScope<'a> {
-    /// The language model: every cached key, and the new keys up to the query's own.
-    #[default]
-    Causal,
-    /// Every cached and every new key (the expert's foresight or action block, which sees the
-    /// prefix and itself bidirectionally).
-    Full,
-    /// An explicit visibility [new, cached + new], 1 visible, 0 hidden (the official block-causal
-    /// suffix mask, where foresight rows do not see action rows).
-    Explicit(&'a Tensor),
 }
 
 /// Everything one forward call carries through the layers.
@@ -87,19 +72,6 @@ impl<'a> ForwardContext<'a> {
     fn tap(&mut self, name: impl FnOnce() -> String, t: &Tensor) {
         if let Some(taps) = self.taps.as_deref_mut() {
             taps.record(name(), t);
-        }
-    }
-}
-
-impl<'a> AttentionScope<'a> {
-    /// The attention mask for `queries` new tokens over `keys` keys (cached + new).
-    pub(crate) fn mask(self, queries: usize, keys: usize) -> AttentionMask<'a> {
-        match self {
-            AttentionScope::Causal => AttentionMask::Causal {
-                offset: keys - queries,
-            },
-            AttentionScope::Full => AttentionMask::None,
-            AttentionScope::Explicit(visible) => AttentionMask::Visible(visible),
         }
     }
 }
