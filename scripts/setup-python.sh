@@ -18,11 +18,15 @@ stamp="$venv/.requirements.sha256"
 want="$( (cat "$req" "$pkg/pyproject.toml"; echo "extras=$extras") | sha256sum | cut -d' ' -f1)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ] \
   || ! "$venv/bin/python" -I -c "import internvla_training, ray" 2>/dev/null; then
-  "$venv/bin/python" -m pip install -q --upgrade pip
-  "$venv/bin/python" -m pip install -q -r "$req"
+  # Large wheels (torch is 540 MB) over a flaky link: retry, and resume a cut download instead of
+  # failing the run (pip ≥ 25.1, which the upgrade brings).
+  net=(--retries 10 --timeout 60)
+  "$venv/bin/python" -m pip install -q "${net[@]}" --upgrade pip
+  net+=(--resume-retries 20)
+  "$venv/bin/python" -m pip install -q "${net[@]}" -r "$req"
   # The requirements above are the pins (already met here); the extras bring their own pins and
   # whatever those need.
-  "$venv/bin/python" -m pip install -q -e "$pkg[$extras]"
+  "$venv/bin/python" -m pip install -q "${net[@]}" -e "$pkg[$extras]"
   echo "$want" > "$stamp"
 fi
 echo "python env ready: $venv"

@@ -9,8 +9,9 @@ root="$(cd "$(dirname "$0")/.." && pwd)"
 venv="${INTERNVLA_MODULE_VENV:-$root/.venv-module}"
 profile="${INTERNVLA_PIP_PROFILE:-dev}"
 python3 -m venv --clear "$venv"
-"$venv/bin/python" -m pip install -q --upgrade pip
-"$venv/bin/python" -m pip install -q numpy==2.4.6 pytest==9.2.0 pillow==13.0.0
+net=(--retries 10 --timeout 60)
+"$venv/bin/python" -m pip install -q "${net[@]}" --upgrade pip
+"$venv/bin/python" -m pip install -q "${net[@]}" --resume-retries 20 numpy==2.4.6 pytest==9.2.0 pillow==13.0.0
 MATURIN_PEP517_ARGS="--profile $profile" "$venv/bin/python" -m pip install -q "$root/crates/pybridge"
 # The reference environment gets the same module, for `python -m internvla_training validate`.
 if [ -x "${INTERNVLA_PYTHON:-}" ]; then
