@@ -23,7 +23,13 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ] \
   net=(--retries 10 --timeout 60)
   "$venv/bin/python" -m pip install -q "${net[@]}" --upgrade pip
   net+=(--resume-retries 20)
-  "$venv/bin/python" -m pip install -q "${net[@]}" -r "$req"
+  # A cut connection that pip's own resumes cannot mend gets the whole install again, later.
+  for attempt in 1 2 3; do
+    "$venv/bin/python" -m pip install -q "${net[@]}" -r "$req" && break
+    [ "$attempt" = 3 ] && exit 1
+    echo "pip install failed (attempt $attempt of 3); retrying in 60 s" >&2
+    sleep 60
+  done
   # The requirements above are the pins (already met here); the extras bring their own pins and
   # whatever those need.
   "$venv/bin/python" -m pip install -q "${net[@]}" -e "$pkg[$extras]"
