@@ -2,9 +2,10 @@
 //! earliest last sample of the mapped sources; each source contributes its nearest sample, and a
 //! grid time whose sources are further than `max_skew_ms` from it is skipped and counted.
 
+use super::episode_err;
 use super::map::McapMap;
 use super::read::{EpisodeStreams, Sample};
-use crate::error::{Result, RuntimeError};
+use crate::error::Result;
 use internvla_model::policy::RgbImage;
 use std::collections::BTreeMap;
 
@@ -46,10 +47,7 @@ fn nearest(samples: &[Sample], t: u64) -> Option<(&Sample, u64)> {
 
 /// Aligns the streams on the map's grid, decoding only the samples it uses.
 pub fn align(streams: &EpisodeStreams, map: &McapMap) -> Result<Alignment> {
-    let err = |msg: String| RuntimeError::Episode {
-        path: streams.path.display().to_string(),
-        msg,
-    };
+    let err = |msg: String| episode_err(&streams.path, msg);
     let mut sources: Vec<(String, &[Sample])> = streams
         .cameras
         .iter()

@@ -19,5 +19,16 @@ pub mod replay;
 pub mod suggest;
 
 pub use map::McapMap;
+
+use crate::error::RuntimeError;
+use std::path::Path;
+
+/// An [`RuntimeError::Episode`] for `path`.
+pub(crate) fn episode_err(path: &Path, msg: impl Into<String>) -> RuntimeError {
+    RuntimeError::Episode {
+        path: path.display().to_string(),
+        msg: msg.into(),
+    }
+}
 pub use metrics::Metrics;
 pub use replay::{default_out, replay, ReplayOptions, ReplayReport};

@@ -6,6 +6,7 @@
 //! - a metadata record `internvla` (bundle hash, embodiment, runtime version).
 
 use super::decode::{JointStateMsg, RosHeader, RosTime};
+use super::episode_err;
 use super::read::EpisodeFiles;
 use crate::error::{Result, RuntimeError};
 use internvla_model::policy::RgbImage;
@@ -116,10 +117,7 @@ pub struct Additions<'a> {
 }
 
 fn write_err(path: &Path, e: impl std::fmt::Display) -> RuntimeError {
-    RuntimeError::Episode {
-        path: path.display().to_string(),
-        msg: format!("writing the output MCAP: {e}"),
-    }
+    episode_err(path, format!("writing the output MCAP: {e}"))
 }
 
 /// Writes the input's messages and the additions to `out` (a new file).
@@ -236,10 +234,7 @@ fn copy_input<W: Write + Seek>(
     for (file, bytes) in &input.maps {
         let stream = mcap::MessageStream::new(bytes).map_err(|e| write_err(out, e))?;
         for message in stream {
-            let message = message.map_err(|e| RuntimeError::Episode {
-                path: file.display().to_string(),
-                msg: format!("cannot read: {e}"),
-            })?;
+            let message = message.map_err(|e| episode_err(file, format!("cannot read: {e}")))?;
             let copy = mcap::Message {
                 channel: Arc::clone(&message.channel),
                 sequence: message.sequence,

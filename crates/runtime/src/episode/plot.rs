@@ -4,6 +4,7 @@
 //! (no font needed: the panels carry no text; the metrics JSON names the joints in this order).
 
 use super::align::AlignedObservation;
+use super::episode_err;
 use crate::error::{Result, RuntimeError};
 use plotters::prelude::*;
 use std::path::Path;
@@ -12,10 +13,7 @@ const WIDTH: u32 = 1200;
 const PANEL: u32 = 110;
 
 fn plot_err(path: &Path, e: impl std::fmt::Display) -> RuntimeError {
-    RuntimeError::Episode {
-        path: path.display().to_string(),
-        msg: format!("drawing the plot: {e}"),
-    }
+    episode_err(path, format!("drawing the plot: {e}"))
 }
 
 /// Draws the plot to `path` (PNG).

@@ -4,6 +4,7 @@
 //! series; payloads are decoded when the alignment picks them.
 
 use super::decode::ChannelDecoder;
+use super::episode_err;
 use super::map::{McapMap, TimeBase, VectorSource};
 use crate::error::{Result, RuntimeError};
 use internvla_model::policy::RgbImage;
@@ -47,13 +48,6 @@ pub struct EpisodeFiles {
     pub path: PathBuf,
     /// The files and their maps.
     pub maps: Vec<(PathBuf, memmap2::Mmap)>,
-}
-
-fn episode_err(path: &Path, msg: impl Into<String>) -> RuntimeError {
-    RuntimeError::Episode {
-        path: path.display().to_string(),
-        msg: msg.into(),
-    }
 }
 
 impl EpisodeFiles {

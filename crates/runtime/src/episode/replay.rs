@@ -3,6 +3,7 @@
 //! temporary file and renamed at the end, so a failed run leaves nothing behind.
 
 use super::align::{align, AlignedObservation};
+use super::episode_err;
 use super::map::McapMap;
 use super::metrics::{compute, ChunkRun, Metrics};
 use super::output::{write, Additions};
@@ -39,13 +40,6 @@ pub struct ReplayReport {
     pub plot_path: PathBuf,
     /// The metrics.
     pub metrics: Metrics,
-}
-
-fn episode_err(path: &Path, msg: impl Into<String>) -> RuntimeError {
-    RuntimeError::Episode {
-        path: path.display().to_string(),
-        msg: msg.into(),
-    }
 }
 
 /// `STEM.internvla.mcap` in the current directory for `episode` (a file or a directory).

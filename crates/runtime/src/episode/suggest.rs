@@ -2,8 +2,9 @@
 //! an episode holds (image topics as cameras, JointState / array topics as state and action
 //! candidates, String topics as the instruction), with message counts and rates.
 
+use super::episode_err;
 use super::read::EpisodeFiles;
-use crate::error::{Result, RuntimeError};
+use crate::error::Result;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::Path;
@@ -27,15 +28,10 @@ pub fn suggest_map(path: &Path) -> Result<String> {
     let files = EpisodeFiles::open(path)?;
     let mut topics: BTreeMap<String, Topic> = BTreeMap::new();
     for (file, bytes) in &files.maps {
-        let stream = mcap::MessageStream::new(bytes).map_err(|e| RuntimeError::Episode {
-            path: file.display().to_string(),
-            msg: format!("cannot read: {e}"),
-        })?;
+        let stream = mcap::MessageStream::new(bytes)
+            .map_err(|e| episode_err(file, format!("cannot read: {e}")))?;
         for message in stream {
-            let message = message.map_err(|e| RuntimeError::Episode {
-                path: file.display().to_string(),
-                msg: format!("cannot read: {e}"),
-            })?;
+            let message = message.map_err(|e| episode_err(file, format!("cannot read: {e}")))?;
             let t = topics.entry(message.channel.topic.clone()).or_default();
             if t.count == 0 {
                 t.schema = message
