@@ -4,13 +4,17 @@
     python -m internvla_training fixtures all
     python -m internvla_training validate --bundle DIR --image NAME=PATH … --state v,… --task TEXT [ARGS …]
     python -m internvla_training eval --bundle DIR --episodes PATH … --out DIR [--ray local|ADDRESS] [ARGS …]
+    python -m internvla_training sim-episodes --out DIR --episodes N --seed S [--split train|heldout]
+    python -m internvla_training closed-loop --bundle DIR --trials 50 --seed 0 --json [--strip OUT.png]
 
 `fixtures NAME` runs one generator of tests/fixtures/ with its own options (`fixtures NAME --help`);
 `fixtures all` runs the four in dependency order with their defaults. `validate` runs the Rust module
 (`internvla`, installed in this Python) and the PyTorch reference on one observation and prints the max
 |Δ| per tap (`validate --help`); its exit status is non-zero when a tap exceeds the budget. `eval`
 replays many episodes (`internvla.replay`), in this process or on Ray actors, into per-episode outputs
-and a summary.json (`eval --help`); its exit status is non-zero when an episode failed.
+and a summary.json (`eval --help`); its exit status is non-zero when an episode failed. `sim-episodes`
+writes expert episodes of the planar-arm reaching task (internvla_training.sim) as ROS 2 MCAP with their
+embodiment.toml; `closed-loop` drives that simulator with a bundle's Rust policy and reports success.
 """
 
 from __future__ import annotations
@@ -43,7 +47,19 @@ def main(argv: list[str] | None = None) -> None:
                         description="Options after `validate` go to it (`validate --help`).")
     commands.add_parser("eval", add_help=False, help="replay many episodes (optionally on Ray), with a summary",
                         description="Options after `eval` go to it (`eval --help`).")
+    commands.add_parser("sim-episodes", add_help=False, help="expert episodes of the planar-arm task (MCAP)",
+                        description="Options after `sim-episodes` go to it (`sim-episodes --help`).")
+    commands.add_parser("closed-loop", add_help=False, help="a bundle's Rust policy driving the planar-arm simulator",
+                        description="Options after `closed-loop` go to it (`closed-loop --help`).")
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["sim-episodes"]:
+        from .sim.episodes import main as sim_episodes_main
+
+        raise SystemExit(sim_episodes_main(argv[1:]))
+    if argv[:1] == ["closed-loop"]:
+        from .closed_loop import main as closed_loop_main
+
+        raise SystemExit(closed_loop_main(argv[1:]))
     if argv[:1] == ["validate"]:
         from . import validate
 
