@@ -12,7 +12,7 @@ from ..sim import PlanarArmSim, vqa_pairs
 class SimVqaDataset:
     """`size` (question, answer) samples, each from its own seeded scene at a random start pose.
     Samples: {"images": {camera: uint8}, "state": float32, "task": question, "answer": str,
-    "mode": "vqa", "episode": "vqa_{i}", "frame": 0}."""
+    "mode": "vqa", "episode": "vqa_{i}", "frame": 0, "blocks": [(colour, column, row), …]}."""
 
     def __init__(self, size: int, seed: int = 0, split: str = "train"):
         self.size, self.seed, self.split = int(size), int(seed), split
@@ -28,5 +28,6 @@ class SimVqaDataset:
         obs = self._sim.reset(int(rng.integers(2**31)), split=self.split)
         pairs = vqa_pairs(self._sim.scene)
         question, answer = pairs[int(rng.integers(len(pairs)))]
+        blocks = [(b.colour, b.column, b.row) for b in self._sim.scene.blocks]
         return {"images": obs.images, "state": obs.state.astype(np.float32), "task": question, "answer": answer,
-                "mode": "vqa", "episode": f"vqa_{i}", "frame": 0}
+                "mode": "vqa", "episode": f"vqa_{i}", "frame": 0, "blocks": blocks}
