@@ -4,8 +4,10 @@ the planar-arm simulator (internvla_training.sim) the way a robot would run it.
 Each trial resets the simulator with its own seeded scene and start pose, then repeats: infer a
 chunk from the current cameras, state and instruction; execute its first `executed_horizon`
 commanded joint positions one control period each (the simulator clamps them to the URDF limits
-and rate-limits them by the URDF velocities); re-plan. A trial succeeds as soon as the tool is
-within `SUCCESS_RADIUS` of the named block's centre, and fails after `max_steps` periods.
+and rate-limits them by the URDF velocities); re-plan. A trial succeeds when the tool has stayed
+within `SUCCESS_RADIUS` of the named block's centre for `DWELL_STEPS` consecutive periods (the arm
+reached the block and stopped there: sweeping across it does not count, so a policy that flails
+at random scores near zero), and fails after `max_steps` periods.
 
 Trials are seeded (`seed`, trial index) from a stream of their own, so their scenes are never the
 training or held-out demo episodes'. A fixed fraction (`heldout_fraction`, evenly spread) asks for
@@ -31,8 +33,24 @@ from .sim.episodes import embodiment_toml
 from .sim.scene import SUCCESS_RADIUS
 
 MAX_STEPS = 60
+DWELL_STEPS = 3
 HELDOUT_FRACTION = 0.2
 TRIAL_STREAM = 7  # SeedSequence tag of closed-loop scenes (training episodes use 0, held-out demos 1)
+
+
+class ExpertPolicy:
+    """The scripted expert behind the policy interface (`infer` → an object with `actions`): the
+    closed loop's upper bound, and a check of the chunk executor itself."""
+
+    def __init__(self, sim: PlanarArmSim, horizon: int = 50):
+        self.sim, self.horizon = sim, horizon
+        self.state_dim = self.action_dim = sim.arm.dof
+        self.cameras = ["top", "wrist"]
+
+    def infer(self, images, state, task, seed=None):
+        class Chunk:
+            actions = self.sim.expert_chunk(self.horizon)
+        return Chunk()
 
 
 def trial_seed(seed: int, trial: int) -> int:
@@ -54,12 +72,12 @@ def executed_horizon_of(bundle: Path, horizon: int) -> int:
 
 
 def run_trial(policy, sim: PlanarArmSim, seed: int, heldout: bool, executed_horizon: int, max_steps: int,
-              record: bool = False) -> dict:
+              record: bool = False, dwell_steps: int = DWELL_STEPS) -> dict:
     obs = sim.reset(seed, split="heldout" if heldout else "train")
     target = sim.scene.target_block
     frames = [(obs.images, 0)] if record else []
     steps, inferences, infer_s, min_distance = 0, 0, 0.0, sim.target_distance()
-    success = sim.success
+    dwell, success = 0, False
     while not success and steps < max_steps:
         clock = time.perf_counter()
         chunk = policy.infer(obs.images, obs.state.astype(np.float32), obs.task, seed=(seed + inferences) % 2**63)
@@ -69,10 +87,11 @@ def run_trial(policy, sim: PlanarArmSim, seed: int, heldout: bool, executed_hori
             obs = sim.step(command)
             steps += 1
             min_distance = min(min_distance, sim.target_distance())
+            dwell = dwell + 1 if sim.success else 0
             if record:
                 frames.append((obs.images, steps))
-            if sim.success or steps >= max_steps:
-                success = sim.success
+            if dwell >= dwell_steps or steps >= max_steps:
+                success = dwell >= dwell_steps
                 break
     return {"seed": seed, "heldout_binding": heldout, "task": sim.scene.instruction,
             "target": {"colour": target.colour, "column": target.column, "row": target.row},
@@ -86,16 +105,20 @@ def run(bundle, trials: int = 50, seed: int = 0, video=None, *, strip=None, embo
         record_trial: int = 0, policy=None) -> dict:
     """Runs `trials` closed-loop trials; returns the summary dict (see `main`). `video` (.gif, or
     .mp4 with imageio-ffmpeg installed) and `strip` (.png) show trial `record_trial`."""
-    bundle = Path(bundle)
+    bundle = Path(bundle) if bundle is not None else None
     if trials < 1:
         raise ValueError(f"trials = {trials}: at least one trial is needed")
     if not 0.0 <= heldout_fraction <= 1.0:
         raise ValueError(f"heldout_fraction = {heldout_fraction} is not in [0, 1]")
-    if policy is None:
+    sim = PlanarArmSim()
+    if policy == "expert":
+        policy = ExpertPolicy(sim)
+    elif policy is None:
+        if bundle is None:
+            raise ValueError("give a bundle (or policy='expert')")
         import internvla
 
         policy = internvla.Policy.load(bundle, embodiment=embodiment)
-    sim = PlanarArmSim()
     if policy.state_dim != sim.arm.dof or policy.action_dim != sim.arm.dof:
         raise ValueError(f"bundle {bundle}: the policy's state/action widths are {policy.state_dim}/"
                          f"{policy.action_dim}; the planar arm has {sim.arm.dof} joints ({sim.arm.joint_names})")
@@ -103,6 +126,8 @@ def run(bundle, trials: int = 50, seed: int = 0, video=None, *, strip=None, embo
     if missing:
         raise ValueError(f"bundle {bundle}: its embodiment has cameras {policy.cameras}, lacking {missing} "
                          f"(the planar arm's embodiment:\n{embodiment_toml()})")
+    if executed_horizon is None and bundle is None:
+        raise ValueError("executed_horizon is needed without a bundle (it is the bundle's n_action_steps)")
     horizon = executed_horizon or executed_horizon_of(bundle, policy.horizon)
     results, recorded = [], None
     clock = time.perf_counter()
@@ -123,12 +148,14 @@ def run(bundle, trials: int = 50, seed: int = 0, video=None, *, strip=None, embo
     seen = [r for r in results if not r["heldout_binding"]]
     wins = [r["steps"] for r in results if r["success"]]
     summary = {
-        "bundle": str(bundle), "trials": trials, "seed": seed,
+        "bundle": str(bundle) if bundle is not None else None,
+        "policy": "internvla" if bundle is not None and not isinstance(policy, ExpertPolicy) else type(policy).__name__,
+        "trials": trials, "seed": seed,
         "success_rate": rate(results),
         "heldout_binding_success_rate": rate(heldout), "heldout_binding_trials": len(heldout),
         "train_binding_success_rate": rate(seen), "train_binding_trials": len(seen),
         "mean_steps_to_success": round(float(np.mean(wins)), 2) if wins else None,
-        "executed_horizon": horizon, "max_steps": max_steps, "success_radius_m": SUCCESS_RADIUS,
+        "executed_horizon": horizon, "max_steps": max_steps, "success_radius_m": SUCCESS_RADIUS, "dwell_steps": DWELL_STEPS,
         "rate_hz": sim.rate_hz, "mean_infer_ms": round(float(np.mean([r["mean_infer_ms"] for r in results])), 2),
         "wall_s": round(wall, 2), "per_trial": results,
     }
@@ -195,7 +222,10 @@ def write_video(frames, path, rate_hz: float) -> Path:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m internvla_training closed-loop",
                                  description=__doc__.split("\n\n")[0].replace("\n", " "))
-    ap.add_argument("--bundle", type=Path, required=True)
+    source = ap.add_mutually_exclusive_group(required=True)
+    source.add_argument("--bundle", type=Path, help="the policy bundle, run by the Rust runtime (internvla)")
+    source.add_argument("--expert", action="store_true",
+                        help="the scripted expert instead of a policy (the upper bound; needs --executed-horizon)")
     ap.add_argument("--embodiment", type=Path, help="overrides the bundle's embodiment.toml")
     ap.add_argument("--trials", type=int, default=50)
     ap.add_argument("--seed", type=int, default=0)
@@ -210,7 +240,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         summary = run(args.bundle, args.trials, args.seed, args.video, strip=args.strip, embodiment=args.embodiment,
                       executed_horizon=args.executed_horizon, max_steps=args.max_steps,
-                      heldout_fraction=args.heldout_fraction, record_trial=args.record_trial)
+                      heldout_fraction=args.heldout_fraction, record_trial=args.record_trial,
+                      policy="expert" if args.expert else None)
     except (ValueError, OSError) as e:
         print(f"closed-loop: {e}", file=sys.stderr)
         return 2

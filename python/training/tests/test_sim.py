@@ -181,3 +181,48 @@ def test_non_planar_urdf_is_refused(tmp_path):
     no_limit.write_text(URDF_PATH.read_text().replace('<limit lower="-0.8" upper="2.4" velocity="1.2" effort="30"/>', ""))
     with pytest.raises(ValueError, match="joint shoulder: a revolute joint needs <limit"):
         load_arm(no_limit)
+
+
+# ------------------------------------------------------------------------------------ closed loop
+
+def test_closed_loop_executor_with_the_expert(tmp_path):
+    from internvla_training import closed_loop
+    summary = closed_loop.run(None, trials=10, seed=0, policy="expert", executed_horizon=10,
+                              strip=tmp_path / "strip.png", video=tmp_path / "trial.gif")
+    assert summary["success_rate"] == 1.0 and summary["heldout_binding_success_rate"] == 1.0
+    assert summary["heldout_binding_trials"] == 2 and summary["train_binding_trials"] == 8
+    trials = summary["per_trial"]
+    assert [t["heldout_binding"] for t in trials] == [False, False, False, False, True] * 2
+    assert all(t["inferences"] == math.ceil(t["steps"] / 10) for t in trials)
+    assert summary["mean_steps_to_success"] == pytest.approx(np.mean([t["steps"] for t in trials]))
+    from PIL import Image
+    with Image.open(tmp_path / "strip.png") as strip:
+        assert strip.height == 2 * 224 + 18 and strip.width % 224 == 0
+    with Image.open(tmp_path / "trial.gif") as gif:
+        assert gif.n_frames == trials[0]["steps"] + 1
+    # Trials are seeded: the same seed gives the same scenes, another seed others.
+    again = closed_loop.run(None, trials=10, seed=0, policy="expert", executed_horizon=10)
+    assert [t["seed"] for t in again["per_trial"]] == [t["seed"] for t in trials]
+    assert closed_loop.trial_seed(1, 0) != closed_loop.trial_seed(0, 0)
+
+
+def test_closed_loop_runs_the_rust_policy(tmp_path):
+    pytest.importorskip("internvla")
+    import json
+    import subprocess
+    import sys
+
+    from internvla_training.data import EpisodeDataset
+    from internvla_training.sim.episodes import generate_episodes
+    from internvla_training.sim.plumbing import random_weight_bundle
+    paths = generate_episodes(tmp_path / "eps", 2, seed=0)
+    bundle = random_weight_bundle(tmp_path / "bundle", EpisodeDataset.from_mcap(paths, tmp_path / "eps" / "embodiment.toml"))
+    out = subprocess.run([sys.executable, "-m", "internvla_training", "closed-loop", "--bundle", str(bundle),
+                          "--trials", "5", "--seed", "0", "--max-steps", "8", "--executed-horizon", "4", "--json",
+                          "--strip", str(tmp_path / "strip.png")], check=True, capture_output=True, text=True)
+    summary = json.loads(out.stdout)
+    for key in ("success_rate", "heldout_binding_success_rate", "trials", "mean_steps_to_success"):
+        assert key in summary
+    assert summary["trials"] == 5 and summary["heldout_binding_trials"] == 1 and summary["policy"] == "internvla"
+    assert all(t["inferences"] == 2 or t["success"] for t in summary["per_trial"])
+    assert (tmp_path / "strip.png").is_file()

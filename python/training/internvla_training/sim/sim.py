@@ -140,3 +140,13 @@ class PlanarArmSim:
         step = np.clip(GAIN * (self.goal_joints() - self.q), -SPEED_FRACTION * self.max_step,
                        SPEED_FRACTION * self.max_step)
         return self.q + step
+
+    def expert_chunk(self, horizon: int = 50) -> np.ndarray:
+        """The expert's next `horizon` commands from the current state, (horizon, dof): what a
+        perfect policy would predict (the simulator tracks commands within the limits exactly)."""
+        goal, q, out = self.goal_joints(), self.q.copy(), []
+        limit = SPEED_FRACTION * self.max_step
+        for _ in range(horizon):
+            q = q + np.clip(GAIN * (goal - q), -limit, limit)
+            out.append(q)
+        return np.stack(out)
