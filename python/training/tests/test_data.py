@@ -285,3 +285,17 @@ def test_sim_vqa_answers_match_the_scene():
         kinds[q.split(" ")[0]] += 1
     assert set(kinds) == {"what", "where", "how"}
     assert vqa[3]["answer"] == SimVqaDataset(40, seed=0)[3]["answer"]
+
+
+def test_sim_episodes_cli(tmp_path):
+    import sys
+    out = subprocess.run([sys.executable, "-m", "internvla_training", "sim-episodes", "--out", str(tmp_path),
+                          "--episodes", "2", "--seed", "3", "--split", "heldout", "--steps", "12"],
+                         check=True, capture_output=True, text=True)
+    assert "wrote 2 heldout episodes" in out.stdout
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["embodiment.toml", "heldout_00000.mcap", "heldout_00001.mcap"]
+    ds = EpisodeDataset.from_mcap([tmp_path], tmp_path / "embodiment.toml")
+    assert len(ds) == 24 and all(ep.metadata["episode"]["heldout_binding"] == "true" for ep in ds.episodes)
+    bad = subprocess.run([sys.executable, "-m", "internvla_training", "sim-episodes", "--out", str(tmp_path),
+                          "--episodes", "1", "--split", "test"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "invalid choice: 'test'" in bad.stderr

@@ -32,7 +32,7 @@ ROWS = ("near", "far")
 COLUMN_X = {"left": -0.30, "centre": 0.0, "right": 0.30}  # m, the thirds of a 0.9 m wide table
 ROW_Y = {"near": 0.30, "far": 0.55}                     # m from the shoulder
 JITTER = 0.03          # m, uniform in x and y around the place centre
-BLOCK_SIZE = 0.12      # m, edge of a (square) block
+BLOCK_SIZE = 0.14      # m, edge of a (square) block: ~31 px in the top camera
 SUCCESS_RADIUS = 0.06  # m from the named block's centre: the tool is over the block
 
 # (colour, column) pairs never the target of a training episode (see the module doc).
