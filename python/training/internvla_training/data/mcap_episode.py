@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import bisect
 import io
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -262,7 +263,7 @@ def _align(path: Path, mcap_map: dict, series: dict[str, list[_Sample]], datatyp
         return instructions[i - 1][1] if i else None
 
     # 2. The grid over the span every camera and the state cover.
-    sources = [(f"camera {role[7:]}", role) for role in series if role.startswith("camera:")] + [("state", "state")]
+    sources = [(f"camera {cam}", f"camera:{cam}") for cam in sorted(cameras)] + [("state", "state")]
     stamps = {role: [s.stamp_ns for s in series[role]] for role in roles}
     start = max(stamps[role][0] for _, role in sources)
     end = min(stamps[role][-1] for _, role in sources)
@@ -272,7 +273,7 @@ def _align(path: Path, mcap_map: dict, series: dict[str, list[_Sample]], datatyp
     max_skew = int(float(mcap_map.get("max_skew_ms", 50.0)) * 1e6)
     n_grid = int(np.floor((end - start) / period)) + 1
     skipped: dict[str, int] = {}
-    out_stamps, out_frames, out_states, out_actions, out_has, out_text = [], {c: [] for c in cameras}, [], [], [], []
+    out_stamps, out_frames, out_states, out_actions, out_text = [], {c: [] for c in cameras}, [], [], []
 
     def skip(reason: str) -> None:
         skipped[reason] = skipped.get(reason, 0) + 1
@@ -286,52 +287,55 @@ def _align(path: Path, mcap_map: dict, series: dict[str, list[_Sample]], datatyp
                                      f"expects {width}")
         return v
 
-    widths = {"state": state_dim, "action": action_dim}
-    for k in range(n_grid):
-        t = start + round(k * period)
+    def too_far(t: int) -> tuple[str | None, dict[str, int]]:
+        """The first source (cameras by name, then the state, as the runtime checks them) further
+        than max_skew from t, and every source's nearest sample."""
         near = {}
         for what, role in sources:
             hit = _nearest(stamps[role], t)
             if hit is None or hit[1] > max_skew:
-                break
+                return what, near
             near[role] = hit[0]
-        else:
-            state = vector("state", state_src, series["state"][near["state"]], widths["state"])
-            if widths["state"] is None:
-                widths["state"] = state.shape[0]
-            action, has = None, False
-            if action_src is not None:
-                hit = _nearest(stamps["action"], t)
-                if hit is not None and hit[1] <= max_skew:
-                    action = vector("action", action_src, series["action"][hit[0]], widths["action"])
-                    if widths["action"] is None:
-                        widths["action"] = action.shape[0]
-                    has = True
-            bad = [(role, src, v) for role, src, v in (("state", state_src, state), ("action", action_src, action))
-                   if v is not None and not np.all(np.isfinite(v))]
-            if bad:
-                role, src, v = bad[0]
-                dim = int(np.flatnonzero(~np.isfinite(v))[0])
-                reason = f"{role}[{dim}] is NaN or infinite"
-                if on_nonfinite == "error":
-                    raise EpisodeError(path, f"topic {src['topic']}, field {src.get('field', 'position')}: {reason} "
-                                             f"at grid time {t} (frame {k})")
-                skip(reason)
-                continue
-            text = instruction_at(t)
-            if text is None:
-                skip("no instruction yet")
-                continue
-            out_stamps.append(t)
-            for cam in cameras:
-                s = series[f"camera:{cam}"][near[f"camera:{cam}"]]
-                out_frames[cam].append(_encoded_image(path, cameras[cam], _datatype(datatypes[cameras[cam]]), s.msg))
-            out_states.append(state)
-            out_actions.append(action)
-            out_has.append(has)
-            out_text.append(text)
+        return None, near
+
+    widths = {"state": state_dim, "action": action_dim}
+    for k in range(n_grid):
+        t = start + math.floor(k * period + 0.5)  # Rust's f64::round (half away from zero)
+        # 3. Every grid source within the skew limit, or the grid time is skipped.
+        failed, near = too_far(t)
+        if failed is not None:
+            skip(f"{failed} further than max_skew_ms")
             continue
-        skip(f"{what} further than max_skew_ms")
+        state = vector("state", state_src, series["state"][near["state"]], widths["state"])
+        widths["state"] = widths["state"] or state.shape[0]
+        action = None
+        if action_src is not None:
+            hit = _nearest(stamps["action"], t)
+            if hit is not None and hit[1] <= max_skew:
+                action = vector("action", action_src, series["action"][hit[0]], widths["action"])
+                widths["action"] = widths["action"] or action.shape[0]
+        # 4. NaN or infinite values: an error (default) or a counted skip.
+        bad = [(role, src, v) for role, src, v in (("state", state_src, state), ("action", action_src, action))
+               if v is not None and not np.all(np.isfinite(v))]
+        if bad:
+            role, src, v = bad[0]
+            reason = f"{role}[{int(np.flatnonzero(~np.isfinite(v))[0])}] is NaN or infinite"
+            if on_nonfinite == "error":
+                raise EpisodeError(path, f"topic {src['topic']}, field {src.get('field', 'position')}: {reason} "
+                                         f"at grid time {t} (frame {k})")
+            skip(reason)
+            continue
+        text = instruction_at(t)
+        if text is None:
+            skip("no instruction yet")
+            continue
+        out_stamps.append(t)
+        for cam in cameras:
+            s = series[f"camera:{cam}"][near[f"camera:{cam}"]]
+            out_frames[cam].append(_encoded_image(path, cameras[cam], _datatype(datatypes[cameras[cam]]), s.msg))
+        out_states.append(state)
+        out_actions.append(action)
+        out_text.append(text)
     if not out_stamps:
         reasons = ", ".join(f"{n}× {r}" for r, n in sorted(skipped.items())) or "none"
         raise EpisodeError(path, f"no observation could be aligned on the {mcap_map['rate_hz']} Hz grid "
@@ -339,6 +343,7 @@ def _align(path: Path, mcap_map: dict, series: dict[str, list[_Sample]], datatyp
     a_dim = widths["action"] or 0
     actions = np.stack([a if a is not None else np.zeros(a_dim) for a in out_actions]) if a_dim else \
         np.zeros((len(out_stamps), 0))
+    has_action = np.array([a is not None for a in out_actions], bool)
     return AlignedEpisode(path=path, stamps_ns=np.asarray(out_stamps, np.int64), cameras=out_frames,
-                          states=np.stack(out_states), actions=actions, has_action=np.asarray(out_has, bool),
+                          states=np.stack(out_states), actions=actions, has_action=has_action,
                           instructions=out_text, metadata=metadata, skipped=skipped)
