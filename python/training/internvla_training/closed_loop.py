@@ -155,7 +155,8 @@ def run(bundle, trials: int = 50, seed: int = 0, video=None, *, strip=None, embo
         "heldout_binding_success_rate": rate(heldout), "heldout_binding_trials": len(heldout),
         "train_binding_success_rate": rate(seen), "train_binding_trials": len(seen),
         "mean_steps_to_success": round(float(np.mean(wins)), 2) if wins else None,
-        "executed_horizon": horizon, "max_steps": max_steps, "success_radius_m": SUCCESS_RADIUS, "dwell_steps": DWELL_STEPS,
+        "executed_horizon": horizon, "max_steps": max_steps, "success_radius_m": SUCCESS_RADIUS,
+        "dwell_steps": DWELL_STEPS,
         "rate_hz": sim.rate_hz, "mean_infer_ms": round(float(np.mean([r["mean_infer_ms"] for r in results])), 2),
         "wall_s": round(wall, 2), "per_trial": results,
     }

@@ -185,7 +185,8 @@ def test_mismatched_action_widths(tmp_path):
                                            r"field position: action has 3 values .* the embodiment expects 2"):
         EpisodeDataset.from_mcap([path], _toml(tmp_path, text))
     # ... and an embodiment whose own widths disagree is refused before any episode is read.
-    bad = embodiment_toml().replace("[action]\nfeatures = [\"action\"]\ndim = 2", "[action]\nfeatures = [\"action\"]\ndim = 3")
+    head = '[action]\nfeatures = ["action"]\n'
+    bad = embodiment_toml().replace(head + "dim = 2", head + "dim = 3")
     with pytest.raises(EmbodimentError, match=r"action widths disagree: dim gives 3, delta gives 2"):
         TrainingEmbodiment.from_dict(tomllib.loads(bad), "bad.toml")
 

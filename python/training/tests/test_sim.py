@@ -178,7 +178,8 @@ def test_non_planar_urdf_is_refused(tmp_path):
     with pytest.raises(ValueError, match="joint elbow: axis .* is not ±z"):
         load_arm(bad)
     no_limit = tmp_path / "no_limit.urdf"
-    no_limit.write_text(URDF_PATH.read_text().replace('<limit lower="-0.8" upper="2.4" velocity="1.2" effort="30"/>', ""))
+    shoulder_limit = '<limit lower="-0.8" upper="2.4" velocity="1.2" effort="30"/>'
+    no_limit.write_text(URDF_PATH.read_text().replace(shoulder_limit, ""))
     with pytest.raises(ValueError, match="joint shoulder: a revolute joint needs <limit"):
         load_arm(no_limit)
 
@@ -216,7 +217,8 @@ def test_closed_loop_runs_the_rust_policy(tmp_path):
     from internvla_training.sim.episodes import generate_episodes
     from internvla_training.sim.plumbing import random_weight_bundle
     paths = generate_episodes(tmp_path / "eps", 2, seed=0)
-    bundle = random_weight_bundle(tmp_path / "bundle", EpisodeDataset.from_mcap(paths, tmp_path / "eps" / "embodiment.toml"))
+    dataset = EpisodeDataset.from_mcap(paths, tmp_path / "eps" / "embodiment.toml")
+    bundle = random_weight_bundle(tmp_path / "bundle", dataset)
     out = subprocess.run([sys.executable, "-m", "internvla_training", "closed-loop", "--bundle", str(bundle),
                           "--trials", "5", "--seed", "0", "--max-steps", "8", "--executed-horizon", "4", "--json",
                           "--strip", str(tmp_path / "strip.png")], check=True, capture_output=True, text=True)

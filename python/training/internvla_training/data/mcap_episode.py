@@ -192,7 +192,8 @@ def read_episode(path: str | Path, mcap_map: dict, *, state_dim: int | None = No
                     if decoder is None:
                         raise EpisodeError(path, f"topic {channel.topic}: schema encoding "
                                                  f"{schema.encoding if schema else None!r}, message encoding "
-                                                 f"{channel.message_encoding!r}; this reader takes ROS 2 (ros2msg + cdr)")
+                                                 f"{channel.message_encoding!r}; this reader takes ROS 2 "
+                                                 "(ros2msg + cdr)")
                     decoders[channel.id] = decoder
                     datatypes[channel.topic] = schema.name
                 decoded = decoders[channel.id](message.data)

@@ -11,9 +11,11 @@ from .arm import URDF_PATH, PlanarArm, PlanarJoint, load_arm
 from .scene import (BLOCK_SIZE, COLOURS, COLUMNS, HELDOUT_BINDINGS, ROWS, SUCCESS_RADIUS, Block, Scene,
                     instruction_for, sample_scene, vqa_pairs)
 from .sim import CAMERAS, RATE_HZ, Observation, PlanarArmSim
+from .episodes import EPISODE_STEPS, embodiment_toml, expert_episode, generate_episodes
 
 __all__ = [
-    "BLOCK_SIZE", "Block", "CAMERAS", "COLOURS", "COLUMNS", "HELDOUT_BINDINGS", "Observation", "PlanarArm",
-    "PlanarArmSim", "PlanarJoint", "RATE_HZ", "ROWS", "SUCCESS_RADIUS", "Scene", "URDF_PATH", "instruction_for",
-    "load_arm", "sample_scene", "vqa_pairs",
+    "BLOCK_SIZE", "Block", "CAMERAS", "COLOURS", "COLUMNS", "EPISODE_STEPS", "HELDOUT_BINDINGS", "Observation",
+    "PlanarArm", "PlanarArmSim", "PlanarJoint", "RATE_HZ", "ROWS", "SUCCESS_RADIUS", "Scene", "URDF_PATH",
+    "embodiment_toml", "expert_episode", "generate_episodes", "instruction_for", "load_arm", "sample_scene",
+    "vqa_pairs",
 ]

@@ -91,8 +91,7 @@ class PlanarArm:
         x = y = heading = 0.0
         out, i = [], 0
         for j in self.joints:
-            dx, dy = j.origin_xy
-            x, y = x + math.cos(heading) * dx - math.sin(heading) * dy, y + math.sin(heading) * dx + math.cos(heading) * dy
+            x, y = _moved(x, y, heading, j.origin_xy)
             heading += j.origin_yaw
             if j.kind == "revolute":
                 heading += j.axis_sign * float(q[i])
@@ -151,10 +150,15 @@ class PlanarArm:
         for j in self.joints[:index + 1]:
             if j.kind == "revolute" and j is not self.joints[index]:
                 raise ValueError(f"{self.name}: joint {j.name} precedes the first IK joint")
-            dx, dy = j.origin_xy
-            x, y = x + math.cos(heading) * dx - math.sin(heading) * dy, y + math.sin(heading) * dx + math.cos(heading) * dy
+            x, y = _moved(x, y, heading, j.origin_xy)
             heading += j.origin_yaw
         return x, y, heading
+
+
+def _moved(x: float, y: float, heading: float, offset: tuple[float, float]) -> tuple[float, float]:
+    """(x, y) moved by `offset` given in the frame turned by `heading`."""
+    dx, dy = offset
+    return x + math.cos(heading) * dx - math.sin(heading) * dy, y + math.sin(heading) * dx + math.cos(heading) * dy
 
 
 def _floats(text: str | None, n: int, what: str) -> list[float]:
