@@ -300,3 +300,18 @@ def test_sim_episodes_cli(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "internvla_training", "sim-episodes", "--out", str(tmp_path),
                           "--episodes", "1", "--split", "test"], capture_output=True, text=True)
     assert bad.returncode == 2 and "invalid choice: 'test'" in bad.stderr
+
+
+def test_reads_the_panda_fixture_episode():
+    """Another robot's recording (JPEG camera, joints published in another order, a CameraInfo
+    topic the map does not use): values by the map's names, as the runtime reads them."""
+    from internvla_training.episodes import fixture as fx
+    ds = EpisodeDataset.from_mcap([fx.FIXTURE_DIR / "episode.mcap"], fx.FIXTURE_DIR / "embodiment.toml",
+                                  video_offsets=())
+    expected = fx.fixture_episode()
+    ep = ds.episodes[0]
+    assert len(ds) == fx.FRAMES and ep.stamps_ns.tolist() == expected.stamps()
+    np.testing.assert_array_equal(ep.states, np.stack([f.state for f in expected.frames]))
+    np.testing.assert_array_equal(ep.actions, np.stack([f.action for f in expected.frames]))
+    assert ds[0]["images"]["image"].shape == (fx.HEIGHT, fx.WIDTH, 3) and ds[0]["task"] == fx.TASK
+    assert ds[0]["actions"].shape == (50, 7)
