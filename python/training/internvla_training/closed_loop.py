@@ -243,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
                       executed_horizon=args.executed_horizon, max_steps=args.max_steps,
                       heldout_fraction=args.heldout_fraction, record_trial=args.record_trial,
                       policy="expert" if args.expert else None)
-    except (ValueError, OSError) as e:
+    except (ValueError, OSError, RuntimeError) as e:  # internvla's errors derive from these
         print(f"closed-loop: {e}", file=sys.stderr)
         return 2
     if args.json:

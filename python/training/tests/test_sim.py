@@ -228,3 +228,13 @@ def test_closed_loop_runs_the_rust_policy(tmp_path):
     assert summary["trials"] == 5 and summary["heldout_binding_trials"] == 1 and summary["policy"] == "internvla"
     assert all(t["inferences"] == 2 or t["success"] for t in summary["per_trial"])
     assert (tmp_path / "strip.png").is_file()
+
+
+def test_closed_loop_cli_bad_bundle(tmp_path):
+    pytest.importorskip("internvla")
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-m", "internvla_training", "closed-loop", "--bundle", str(tmp_path / "nope"),
+                          "--trials", "1", "--json"], capture_output=True, text=True)
+    assert out.returncode == 2 and "closed-loop:" in out.stderr and "nope" in out.stderr, out.stderr
+    assert out.stdout == ""
