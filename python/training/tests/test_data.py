@@ -134,20 +134,29 @@ def test_alignment_rule_matches_the_runtime(tmp_path, bundle):
     assert m["skipped"] == dict(ds.skipped) and sum(ds.skipped.values()) > 0, ds.skipped
 
 
-def test_cli_replay_dumps_the_same_observations(internvla_bin, episodes, dataset, bundle, tmp_path):
-    _, paths = episodes
+@pytest.mark.parametrize("case", ["expert", "gaps"])
+def test_cli_replay_dumps_the_same_observations(internvla_bin, episodes, bundle, tmp_path, case):
+    """`internvla infer --dump-observations` against the dataset, observation by observation: the
+    same grid times, states, actions and instruction (and, with gaps, the same skipped times)."""
+    if case == "expert":
+        path, toml = episodes[1][1], bundle / "embodiment.toml"
+    else:
+        path, toml = _broken_stamps_episode(tmp_path / "gaps.mcap"), tmp_path / "log_time.toml"
+        toml.write_text(embodiment_toml().replace('time = "header"', 'time = "log"'))
+    ep = EpisodeDataset.from_mcap([path], toml).episodes[0]
     dump = tmp_path / "obs"
-    subprocess.run([internvla_bin, "infer", str(paths[1]), "--bundle", str(bundle), "--embodiment",
-                    str(bundle / "embodiment.toml"), "--out", str(tmp_path / "out.mcap"), "--every", "20",
-                    "--dump-observations", str(dump)], check=True, capture_output=True, text=True)
-    ep = dataset.episodes[1]
-    dumped = sorted(dump.glob("obs_*.json"))
-    assert len(dumped) == len(ep)
-    for k, f in enumerate(dumped):
-        obs = json.loads(f.read_text())
-        assert obs["stamp_ns"] == int(ep.stamps_ns[k]) and obs["instruction"] == ep.instructions[k]
+    subprocess.run([internvla_bin, "infer", str(path), "--bundle", str(bundle), "--embodiment", str(toml),
+                    "--out", str(tmp_path / "out.mcap"), "--every", "50", "--dump-observations", str(dump)],
+                   check=True, capture_output=True, text=True)
+    dumped = [json.loads(f.read_text()) for f in sorted(dump.glob("obs_*.json"))]
+    assert [o["stamp_ns"] for o in dumped] == ep.stamps_ns.tolist()
+    for k, obs in enumerate(dumped):
+        assert obs["instruction"] == ep.instructions[k]
         np.testing.assert_array_equal(np.float32(obs["state"]), ep.states[k].astype(np.float32))
-        np.testing.assert_array_equal(np.float32(obs["action"]), ep.actions[k].astype(np.float32))
+        if ep.has_action[k]:
+            np.testing.assert_array_equal(np.float32(obs["action"]), ep.actions[k].astype(np.float32))
+        else:
+            assert obs["action"] is None
 
 
 # --------------------------------------------------------------------------------------- bad input
