@@ -60,13 +60,18 @@ class GroupedSampler:
 
     def __iter__(self) -> Iterator[int]:
         rng = np.random.default_rng([self.seed, self.epoch])
-        src = rng.choice(len(self.sources), size=self.num_samples, p=self.source_p)
-        for s in src:
-            name = self.sources[s]
+        source = rng.choice(len(self.sources), size=self.num_samples, p=self.source_p)
+        out = np.empty(self.num_samples, np.int64)
+        for s, name in enumerate(self.sources):
+            picked = np.flatnonzero(source == s)
             episodes = self._episodes_of[name]
-            e = episodes[rng.choice(len(episodes), p=self.episode_p[name])]
-            frames = self._samples_of[e]
-            yield frames[int(rng.integers(len(frames)))]
+            sizes = np.array([len(self._samples_of[e]) for e in episodes])
+            e = rng.choice(len(episodes), size=len(picked), p=self.episode_p[name])
+            frame = np.minimum((rng.random(len(picked)) * sizes[e]).astype(np.int64), sizes[e] - 1)
+            flat = np.concatenate([self._samples_of[x] for x in episodes])
+            starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+            out[picked] = flat[starts[e] + frame]
+        return iter(out.tolist())
 
     def probabilities(self, size: int) -> np.ndarray:
         """P(sample i) for i < size (the dataset length)."""
