@@ -108,6 +108,8 @@ def run(bundle, trials: int = 50, seed: int = 0, video=None, *, strip=None, embo
     bundle = Path(bundle) if bundle is not None else None
     if trials < 1:
         raise ValueError(f"trials = {trials}: at least one trial is needed")
+    if video is not None:
+        _check_video_target(Path(video))
     if not 0.0 <= heldout_fraction <= 1.0:
         raise ValueError(f"heldout_fraction = {heldout_fraction} is not in [0, 1]")
     sim = PlanarArmSim()
@@ -195,6 +197,19 @@ def write_strip(frames, result: dict, path, columns: int = 8) -> Path:
     return path
 
 
+def _check_video_target(path: Path) -> None:
+    """Refuses a --video target that cannot be written before any trial runs."""
+    suffix = path.suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise ValueError(f"--video {path}: the suffix must be .gif or .mp4")
+    if suffix == ".mp4":
+        try:
+            import imageio_ffmpeg  # noqa: F401
+        except ImportError as e:
+            raise ValueError(f"--video {path}: MP4 needs imageio-ffmpeg, which is not installed; write a .gif or "
+                             f"use --strip OUT.png") from e
+
+
 def write_video(frames, path, rate_hz: float) -> Path:
     """An animated GIF (Pillow) or, when imageio-ffmpeg is installed, an MP4."""
     path = Path(path)
@@ -203,19 +218,14 @@ def write_video(frames, path, rate_hz: float) -> Path:
     if path.suffix.lower() == ".gif":
         panels[0].save(tmp, format="GIF", save_all=True, append_images=panels[1:], duration=round(1000 / rate_hz),
                        loop=0)
-    elif path.suffix.lower() == ".mp4":
-        try:
-            import imageio_ffmpeg
-        except ImportError as e:
-            raise ValueError(f"--video {path}: MP4 needs imageio-ffmpeg, which is not installed; write a .gif or "
-                             f"use --strip OUT.png") from e
+    else:
+        _check_video_target(path)
+        import imageio_ffmpeg
         writer = imageio_ffmpeg.write_frames(str(tmp), panels[0].size, fps=rate_hz, macro_block_size=1)
         writer.send(None)
         for p in panels:
             writer.send(np.ascontiguousarray(np.asarray(p)))
         writer.close()
-    else:
-        raise ValueError(f"--video {path}: the suffix must be .gif or .mp4")
     tmp.replace(path)
     return path
 
