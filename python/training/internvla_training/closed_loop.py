@@ -15,6 +15,7 @@ a held-out colour–place binding (sim.scene.HELDOUT_BINDINGS); their success is
 
     python -m internvla_training closed-loop --bundle DIR --trials 50 --seed 0 --json
         [--strip OUT.png] [--video OUT.gif | OUT.mp4] [--executed-horizon N] [--max-steps N]
+        [--baseline expert | mean]
 """
 
 from __future__ import annotations
@@ -50,6 +51,26 @@ class ExpertPolicy:
     def infer(self, images, state, task, seed=None):
         class Chunk:
             actions = self.sim.expert_chunk(self.horizon)
+        return Chunk()
+
+
+class MeanActionPolicy:
+    """Always commands the bundle's mean action (stats.json): the baseline a policy must beat,
+    the closed-loop counterpart of the replay metrics' mean predictor."""
+
+    def __init__(self, bundle: Path, embodiment=None, horizon: int = 50):
+        import tomllib
+        emb = tomllib.loads(Path(embodiment or bundle / "embodiment.toml").read_text())
+        stats = json.loads((bundle / "stats.json").read_text())[emb["robot"]]
+        mean = np.concatenate([stats[f]["mean"] for f in emb["action"]["features"]])
+        self.actions = np.tile(mean, (horizon, 1))
+        self.state_dim = self.action_dim = len(mean)
+        self.horizon = horizon
+        self.cameras = list(emb["cameras"])
+
+    def infer(self, images, state, task, seed=None):
+        class Chunk:
+            actions = self.actions
         return Chunk()
 
 
@@ -115,6 +136,13 @@ def run(bundle, trials: int = 50, seed: int = 0, video=None, *, strip=None, embo
     sim = PlanarArmSim()
     if policy == "expert":
         policy = ExpertPolicy(sim)
+    elif policy == "mean":
+        if bundle is None:
+            raise ValueError("the mean-action baseline reads the bundle's stats.json: give a bundle")
+        try:
+            policy = MeanActionPolicy(bundle, embodiment)
+        except (KeyError, ValueError) as e:
+            raise ValueError(f"bundle {bundle}: no mean action for its embodiment in stats.json: {e}") from e
     elif policy is None:
         if bundle is None:
             raise ValueError("give a bundle (or policy='expert')")
@@ -151,7 +179,7 @@ def run(bundle, trials: int = 50, seed: int = 0, video=None, *, strip=None, embo
     wins = [r["steps"] for r in results if r["success"]]
     summary = {
         "bundle": str(bundle) if bundle is not None else None,
-        "policy": "internvla" if bundle is not None and not isinstance(policy, ExpertPolicy) else type(policy).__name__,
+        "policy": {ExpertPolicy: "expert", MeanActionPolicy: "mean_action"}.get(type(policy), "internvla"),
         "trials": trials, "seed": seed,
         "success_rate": rate(results),
         "heldout_binding_success_rate": rate(heldout), "heldout_binding_trials": len(heldout),
@@ -233,10 +261,10 @@ def write_video(frames, path, rate_hz: float) -> Path:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m internvla_training closed-loop",
                                  description=__doc__.split("\n\n")[0].replace("\n", " "))
-    source = ap.add_mutually_exclusive_group(required=True)
-    source.add_argument("--bundle", type=Path, help="the policy bundle, run by the Rust runtime (internvla)")
-    source.add_argument("--expert", action="store_true",
-                        help="the scripted expert instead of a policy (the upper bound; needs --executed-horizon)")
+    ap.add_argument("--bundle", type=Path, help="the policy bundle, run by the Rust runtime (internvla)")
+    ap.add_argument("--baseline", choices=("expert", "mean"),
+                    help="instead of the bundle's policy: the scripted expert (the upper bound; no bundle needed, "
+                         "give --executed-horizon) or the bundle's mean action held constant (the floor)")
     ap.add_argument("--embodiment", type=Path, help="overrides the bundle's embodiment.toml")
     ap.add_argument("--trials", type=int, default=50)
     ap.add_argument("--seed", type=int, default=0)
@@ -248,11 +276,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--video", type=Path, help="GIF (or MP4 with imageio-ffmpeg) of trial --record-trial")
     ap.add_argument("--record-trial", type=int, default=0)
     args = ap.parse_args(argv)
+    if args.bundle is None and args.baseline != "expert":
+        ap.error("--bundle is required (except with --baseline expert)")
     try:
         summary = run(args.bundle, args.trials, args.seed, args.video, strip=args.strip, embodiment=args.embodiment,
                       executed_horizon=args.executed_horizon, max_steps=args.max_steps,
                       heldout_fraction=args.heldout_fraction, record_trial=args.record_trial,
-                      policy="expert" if args.expert else None)
+                      policy=args.baseline)
     except (ValueError, OSError, RuntimeError) as e:  # internvla's errors derive from these
         print(f"closed-loop: {e}", file=sys.stderr)
         return 2

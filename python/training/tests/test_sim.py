@@ -238,3 +238,18 @@ def test_closed_loop_cli_bad_bundle(tmp_path):
                           "--trials", "1", "--json"], capture_output=True, text=True)
     assert out.returncode == 2 and "closed-loop:" in out.stderr and "nope" in out.stderr, out.stderr
     assert out.stdout == ""
+
+
+def test_closed_loop_mean_action_baseline(tmp_path):
+    from internvla_training import closed_loop
+    from internvla_training.data import EpisodeDataset
+    from internvla_training.sim.episodes import generate_episodes
+    from internvla_training.sim.plumbing import random_weight_bundle
+    paths = generate_episodes(tmp_path / "eps", 3, seed=0)
+    dataset = EpisodeDataset.from_mcap(paths, tmp_path / "eps" / "embodiment.toml")
+    bundle = random_weight_bundle(tmp_path / "bundle", dataset)
+    summary = closed_loop.run(bundle, trials=5, seed=0, policy="mean", executed_horizon=10, max_steps=20)
+    assert summary["policy"] == "mean_action" and summary["trials"] == 5
+    # Holding one pose reaches a block only when it happens to lie under that pose.
+    assert summary["success_rate"] <= 0.4
+    assert all(t["inferences"] == 2 or t["success"] for t in summary["per_trial"])
