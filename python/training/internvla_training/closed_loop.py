@@ -98,13 +98,16 @@ def run_trial(policy, sim: PlanarArmSim, seed: int, heldout: bool, executed_hori
     target = sim.scene.target_block
     frames = [(obs.images, 0)] if record else []
     steps, inferences, infer_s, min_distance = 0, 0, 0.0, sim.target_distance()
-    dwell, success = 0, False
-    while not success and steps < max_steps:
+    dwell, success, error = 0, False, None
+    while not success and error is None and steps < max_steps:
         clock = time.perf_counter()
         chunk = policy.infer(obs.images, obs.state.astype(np.float32), obs.task, seed=(seed + inferences) % 2**63)
         infer_s += time.perf_counter() - clock
         inferences += 1
         for command in np.asarray(chunk.actions)[:executed_horizon]:
+            if not np.all(np.isfinite(command)):  # a robot's safety gate would stop here too
+                error = f"the policy commanded {command.tolist()} at step {steps}"
+                break
             obs = sim.step(command)
             steps += 1
             min_distance = min(min_distance, sim.target_distance())
@@ -118,7 +121,7 @@ def run_trial(policy, sim: PlanarArmSim, seed: int, heldout: bool, executed_hori
             "target": {"colour": target.colour, "column": target.column, "row": target.row},
             "success": bool(success), "steps": steps, "final_distance": round(sim.target_distance(), 4),
             "min_distance": round(min_distance, 4), "inferences": inferences,
-            "mean_infer_ms": round(1e3 * infer_s / max(inferences, 1), 2), "_frames": frames}
+            "mean_infer_ms": round(1e3 * infer_s / max(inferences, 1), 2), "error": error, "_frames": frames}
 
 
 def run(bundle, trials: int = 50, seed: int = 0, video=None, *, strip=None, embodiment=None,

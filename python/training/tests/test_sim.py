@@ -253,3 +253,21 @@ def test_closed_loop_mean_action_baseline(tmp_path):
     # Holding one pose reaches a block only when it happens to lie under that pose.
     assert summary["success_rate"] <= 0.4
     assert all(t["inferences"] == 2 or t["success"] for t in summary["per_trial"])
+
+
+def test_closed_loop_stops_a_trial_on_non_finite_commands():
+    from internvla_training import closed_loop
+
+    class NanPolicy:
+        state_dim = action_dim = 2
+        horizon = 50
+        cameras = ["top", "wrist"]
+
+        def infer(self, images, state, task, seed=None):
+            class Chunk:
+                actions = np.full((50, 2), np.nan, np.float32)
+            return Chunk()
+
+    summary = closed_loop.run(None, trials=2, seed=0, policy=NanPolicy(), executed_horizon=5)
+    assert summary["success_rate"] == 0.0
+    assert all(t["steps"] == 0 and "commanded [nan, nan] at step 0" in t["error"] for t in summary["per_trial"])
