@@ -12,9 +12,10 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from internvla_training.sim import (COLOURS, HELDOUT_BINDINGS, SUCCESS_RADIUS, URDF_PATH, PlanarArmSim, load_arm,
+from internvla_training.sim import (BLOCK_SIZE, COLOURS, HELDOUT_BINDINGS, SUCCESS_RADIUS, URDF_PATH, PlanarArmSim, load_arm,
                                     sample_scene)
 from internvla_training.sim.episodes import EPISODE_STEPS
+from internvla_training.sim.sim import START_MIN_JOINT_TRAVEL
 from internvla_training.sim.render import WRIST_TOOL_PIXEL, _to_top
 from internvla_training.sim.scene import COLUMN_X, JITTER, ROW_Y, Block, Scene, places
 
@@ -108,7 +109,8 @@ def test_expert_solves_the_task_within_the_limits():
     steps = []
     for seed in range(30):
         sim.reset(seed, split="heldout" if seed % 3 == 0 else "train")
-        assert not sim.success
+        assert not sim.success and sim.arm.within_limits(sim.q)
+        assert np.max(np.abs(sim.q - sim.goal_joints())) >= START_MIN_JOINT_TRAVEL  # every episode moves
         for k in range(EPISODE_STEPS):
             command = sim.expert_command()
             assert sim.arm.within_limits(command)
@@ -119,7 +121,7 @@ def test_expert_solves_the_task_within_the_limits():
                 break
         else:
             pytest.fail(f"expert failed seed {seed}: distance {sim.target_distance():.3f} m")
-    assert max(steps) < EPISODE_STEPS * 0.75, steps
+    assert max(steps) <= EPISODE_STEPS - 5, steps  # reached with time to hold the pose
 
 
 def test_heldout_binding_is_never_a_training_target():
@@ -159,6 +161,16 @@ def test_cameras_show_the_blocks_and_follow_the_arm():
     # The wrist view turns with the last link.
     other = sim.reset(scene=scene, q0=q + np.array([0.0, -0.4])).images["wrist"]
     assert np.abs(other.astype(int) - obs.images["wrist"].astype(int)).mean() > 5
+
+
+def test_blocks_fall_inside_one_cell_of_a_4x4_token_grid():
+    """Every block, jitter included, lies inside one 56-px cell of the top image (see render.py)."""
+    from internvla_training.sim.render import IMAGE_SIZE, TOP_SPAN
+    cell, half = IMAGE_SIZE / 4, (BLOCK_SIZE / 2 + JITTER) * IMAGE_SIZE / TOP_SPAN
+    for column, row in places():
+        u, v = _to_top((COLUMN_X[column], ROW_Y[row]))
+        assert (u % cell, v % cell) == (cell / 2, cell / 2), (column, row, u, v)
+        assert half < cell / 2
 
 
 def test_success_radius_is_the_block():

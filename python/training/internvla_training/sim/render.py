@@ -23,9 +23,13 @@ from PIL import Image, ImageDraw
 from .scene import BLOCK_SIZE, COLOURS, Scene
 
 IMAGE_SIZE = 224
-# The top camera's view of the table plane (m): x in [-0.5, 0.5], y in [-0.2, 0.8].
-TOP_X0, TOP_Y1, TOP_SPAN = -0.5, 0.8, 1.0
-TABLE = (-0.46, -0.12, 0.46, 0.72)  # x0, y0, x1, y1 (m)
+# The top camera's view of the table plane (m): x in [-0.625, 0.375], y in [-0.075, 0.925], i.e.
+# 224 px/m. It is mounted so that every place centre (x in {-0.25, 0, 0.25}, y in {0.30, 0.55})
+# falls on the centre of a cell of a 4×4 grid over the image (56 px cells: the merged vision
+# tokens of a small Qwen3.5 vision tower at 112 px input, patch 14, merge 2), and a block
+# (31 px) lies inside one such token instead of straddling two to four.
+TOP_X0, TOP_Y1, TOP_SPAN = -0.625, 0.925, 1.0
+TABLE = (-0.40, -0.12, 0.36, 0.72)  # x0, y0, x1, y1 (m)
 FLOOR_RGB = (28, 28, 32)
 TABLE_RGB = (78, 84, 96)
 ARM_RGBA = (235, 235, 235, 120)  # translucent: a block under the arm keeps its hue

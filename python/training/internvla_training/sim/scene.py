@@ -29,7 +29,7 @@ COLOURS: dict[str, tuple[int, int, int]] = {
 }
 COLUMNS = ("left", "centre", "right")
 ROWS = ("near", "far")
-COLUMN_X = {"left": -0.30, "centre": 0.0, "right": 0.30}  # m, the thirds of a 0.9 m wide table
+COLUMN_X = {"left": -0.25, "centre": 0.0, "right": 0.25}  # m, the thirds of the table (render.py)
 ROW_Y = {"near": 0.30, "far": 0.55}                     # m from the shoulder
 JITTER = 0.03          # m, uniform in x and y around the place centre
 BLOCK_SIZE = 0.14      # m, edge of a (square) block: ~31 px in the top camera

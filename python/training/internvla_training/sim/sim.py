@@ -32,9 +32,12 @@ from .scene import SUCCESS_RADIUS, Scene, sample_scene
 RATE_HZ = 10.0
 GAIN = 0.25
 SPEED_FRACTION = 0.6
-# Start poses: folded towards the robot, the tool below the near row of places.
-HOME_LOW = np.array([1.30, 2.35])
-HOME_HIGH = np.array([1.85, 2.70])
+# Start poses: the tool anywhere on the table (uniform over this box, m), off every block, with
+# the joints at least START_MIN_JOINT_TRAVEL (rad, the larger joint) from the goal, so every
+# episode moves the arm (a start next to the goal would make the episode nearly constant, and an
+# episode's own mean action, the replay metrics' baseline, nearly perfect).
+START_BOX = ((-0.38, 0.05), (0.34, 0.68))  # (x0, y0), (x1, y1): within the table
+START_MIN_JOINT_TRAVEL = 0.8
 CAMERAS = ("top", "wrist")
 
 
@@ -73,11 +76,7 @@ class PlanarArmSim:
         rng = np.random.default_rng(seed)
         self.scene = scene if scene is not None else sample_scene(rng, split)
         if q0 is None:
-            # A start pose whose tool is off every block (the task is never solved at step 0).
-            for _ in range(100):
-                q0 = rng.uniform(HOME_LOW, HOME_HIGH)
-                if all(np.linalg.norm(self.arm.fk(q0) - b.xy) > self.success_radius + 0.02 for b in self.scene.blocks):
-                    break
+            q0 = self._start_pose(rng)
         q0 = np.asarray(q0, np.float64)
         if not self.arm.within_limits(q0):
             raise ValueError(f"start pose {q0.tolist()} is outside the URDF limits "
@@ -86,6 +85,18 @@ class PlanarArmSim:
         self.steps = 0
         self._renderer = SceneRenderer(self.scene)
         return self.observe()
+
+    def _start_pose(self, rng: np.random.Generator) -> np.ndarray:
+        (x0, y0), (x1, y1) = START_BOX
+        goal = self.goal_joints()
+        for _ in range(1000):
+            tool = rng.uniform((x0, y0), (x1, y1))
+            q = self.arm.ik(tool)
+            if q is None or np.max(np.abs(q - goal)) < START_MIN_JOINT_TRAVEL:
+                continue
+            if all(np.linalg.norm(tool - b.xy) > self.success_radius + 0.02 for b in self.scene.blocks):
+                return q
+        raise RuntimeError(f"no start pose found for scene {self.scene}")
 
     def step(self, command) -> Observation:
         """One control period towards the commanded joint positions (see the module doc)."""
