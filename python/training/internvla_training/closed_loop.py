@@ -34,7 +34,7 @@ from .sim.episodes import embodiment_toml
 from .sim.scene import SUCCESS_RADIUS
 
 MAX_STEPS = 60
-DWELL_STEPS = 3
+DWELL_STEPS = 5  # 0.5 s: a random-weight policy scored 18% with 3, 6% with 5; the expert 100% with both
 HELDOUT_FRACTION = 0.2
 TRIAL_STREAM = 7  # SeedSequence tag of closed-loop scenes (training episodes use 0, held-out demos 1)
 
@@ -126,12 +126,14 @@ def run_trial(policy, sim: PlanarArmSim, seed: int, heldout: bool, executed_hori
 
 def run(bundle, trials: int = 50, seed: int = 0, video=None, *, strip=None, embodiment=None,
         executed_horizon: int | None = None, max_steps: int = MAX_STEPS, heldout_fraction: float = HELDOUT_FRACTION,
-        record_trial: int = 0, policy=None) -> dict:
+        record_trial: int = 0, policy=None, dwell_steps: int = DWELL_STEPS) -> dict:
     """Runs `trials` closed-loop trials; returns the summary dict (see `main`). `video` (.gif, or
     .mp4 with imageio-ffmpeg installed) and `strip` (.png) show trial `record_trial`."""
     bundle = Path(bundle) if bundle is not None else None
     if trials < 1:
         raise ValueError(f"trials = {trials}: at least one trial is needed")
+    if dwell_steps < 1:
+        raise ValueError(f"dwell_steps = {dwell_steps}: at least one period on the block is needed")
     if video is not None:
         _check_video_target(Path(video))
     if not 0.0 <= heldout_fraction <= 1.0:
@@ -166,7 +168,8 @@ def run(bundle, trials: int = 50, seed: int = 0, video=None, *, strip=None, embo
     clock = time.perf_counter()
     for trial in range(trials):
         r = run_trial(policy, sim, trial_seed(seed, trial), is_heldout_trial(trial, heldout_fraction), horizon,
-                      max_steps, record=(trial == record_trial and (video is not None or strip is not None)))
+                      max_steps, record=(trial == record_trial and (video is not None or strip is not None)),
+                      dwell_steps=dwell_steps)
         r["trial"] = trial
         if r["_frames"]:
             recorded = (r.pop("_frames"), r)
@@ -189,7 +192,7 @@ def run(bundle, trials: int = 50, seed: int = 0, video=None, *, strip=None, embo
         "train_binding_success_rate": rate(seen), "train_binding_trials": len(seen),
         "mean_steps_to_success": round(float(np.mean(wins)), 2) if wins else None,
         "executed_horizon": horizon, "max_steps": max_steps, "success_radius_m": SUCCESS_RADIUS,
-        "dwell_steps": DWELL_STEPS,
+        "dwell_steps": dwell_steps,
         "rate_hz": sim.rate_hz, "mean_infer_ms": round(float(np.mean([r["mean_infer_ms"] for r in results])), 2),
         "wall_s": round(wall, 2), "per_trial": results,
     }
@@ -274,6 +277,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--executed-horizon", type=int, help="actions executed per chunk (default: n_action_steps)")
     ap.add_argument("--max-steps", type=int, default=MAX_STEPS, help="control periods before a trial fails")
     ap.add_argument("--heldout-fraction", type=float, default=HELDOUT_FRACTION)
+    ap.add_argument("--dwell-steps", type=int, default=DWELL_STEPS,
+                    help="periods the tool must stay on the block for a success")
     ap.add_argument("--json", action="store_true", help="print the summary as JSON (per-trial results included)")
     ap.add_argument("--strip", type=Path, help="PNG strip of trial --record-trial")
     ap.add_argument("--video", type=Path, help="GIF (or MP4 with imageio-ffmpeg) of trial --record-trial")
@@ -285,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
         summary = run(args.bundle, args.trials, args.seed, args.video, strip=args.strip, embodiment=args.embodiment,
                       executed_horizon=args.executed_horizon, max_steps=args.max_steps,
                       heldout_fraction=args.heldout_fraction, record_trial=args.record_trial,
-                      policy=args.baseline)
+                      policy=args.baseline, dwell_steps=args.dwell_steps)
     except (ValueError, OSError, RuntimeError) as e:  # internvla's errors derive from these
         print(f"closed-loop: {e}", file=sys.stderr)
         return 2
