@@ -194,7 +194,11 @@ def run(bundle, trials: int = 50, seed: int = 0, video=None, *, strip=None, embo
         "executed_horizon": horizon, "max_steps": max_steps, "success_radius_m": SUCCESS_RADIUS,
         "dwell_steps": dwell_steps,
         "rate_hz": sim.rate_hz, "mean_infer_ms": round(float(np.mean([r["mean_infer_ms"] for r in results])), 2),
-        "wall_s": round(wall, 2), "per_trial": results,
+        "wall_s": round(wall, 2),
+        # Where it succeeds: a policy that ignores the image succeeds on one place, not on all.
+        "success_by_colour": _rates(results, lambda r: r["target"]["colour"]),
+        "success_by_place": _rates(results, lambda r: f"{r['target']['row']} {r['target']['column']}"),
+        "per_trial": results,
     }
     if recorded is not None:
         frames, r = recorded
@@ -203,6 +207,13 @@ def run(bundle, trials: int = 50, seed: int = 0, video=None, *, strip=None, embo
         if video is not None:
             summary["video"] = str(write_video(frames, video, sim.rate_hz))
     return summary
+
+
+def _rates(results: list[dict], key) -> dict[str, dict]:
+    groups: dict[str, list[bool]] = {}
+    for r in results:
+        groups.setdefault(key(r), []).append(r["success"])
+    return {k: {"success_rate": round(sum(v) / len(v), 4), "trials": len(v)} for k, v in sorted(groups.items())}
 
 
 def _panel(images: dict, caption: str):

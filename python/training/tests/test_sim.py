@@ -208,6 +208,8 @@ def test_closed_loop_executor_with_the_expert(tmp_path):
     assert [t["heldout_binding"] for t in trials] == [False, False, False, False, True] * 2
     assert all(t["inferences"] == math.ceil(t["steps"] / 10) for t in trials)
     assert summary["mean_steps_to_success"] == pytest.approx(np.mean([t["steps"] for t in trials]))
+    assert sum(g["trials"] for g in summary["success_by_place"].values()) == 10
+    assert all(g["success_rate"] == 1.0 for g in summary["success_by_colour"].values())
     from PIL import Image
     with Image.open(tmp_path / "strip.png") as strip:
         assert strip.height == 2 * 224 + 18 and strip.width % 224 == 0
