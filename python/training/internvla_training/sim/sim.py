@@ -15,8 +15,9 @@ a poor prediction is still made safe by the simulator's clamps.
 The expert (`expert_command`) is Markov: from the current joints q and the goal q* (IK of the
 named block's centre) it commands q + clip(GAIN · (q* - q), ±SPEED_FRACTION · v_max · dt), a
 saturated proportional approach: 60 % of the URDF velocity limit far from the goal (commands
-are then always reached exactly), a smooth exponential settle near it (about 16 periods in all). Every chunk of its commands is therefore a function of (q, q*) alone, which a policy can learn
-from the state and the images.
+are then always reached exactly), a smooth exponential settle near it (about 16 periods to the
+block on average). Every chunk of its commands is therefore a function of (q, q*) alone, which a
+policy can learn from the state and the images.
 """
 
 from __future__ import annotations
