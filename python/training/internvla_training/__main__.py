@@ -4,13 +4,15 @@
     python -m internvla_training fixtures all
     python -m internvla_training validate --bundle DIR --image NAME=PATH … --state v,… --task TEXT [ARGS …]
     python -m internvla_training eval --bundle DIR --episodes PATH … --out DIR [--ray local|ADDRESS] [ARGS …]
+    python -m internvla_training train --out BUNDLE (--episodes EP.mcap … --embodiment FILE | --synthetic N) [ARGS …]
 
 `fixtures NAME` runs one generator of tests/fixtures/ with its own options (`fixtures NAME --help`);
 `fixtures all` runs the four in dependency order with their defaults. `validate` runs the Rust module
 (`internvla`, installed in this Python) and the PyTorch reference on one observation and prints the max
 |Δ| per tap (`validate --help`); its exit status is non-zero when a tap exceeds the budget. `eval`
 replays many episodes (`internvla.replay`), in this process or on Ray actors, into per-episode outputs
-and a summary.json (`eval --help`); its exit status is non-zero when an episode failed.
+and a summary.json (`eval --help`); its exit status is non-zero when an episode failed. `train` runs stage 0 (the video generator), stage 1
+(CE) and stage 2 (CE + video + flow matching) and exports a bundle in the official layout (`train --help`).
 """
 
 from __future__ import annotations
@@ -43,7 +45,13 @@ def main(argv: list[str] | None = None) -> None:
                         description="Options after `validate` go to it (`validate --help`).")
     commands.add_parser("eval", add_help=False, help="replay many episodes (optionally on Ray), with a summary",
                         description="Options after `eval` go to it (`eval --help`).")
+    commands.add_parser("train", add_help=False, help="train a policy and export its bundle",
+                        description="Options after `train` go to it (`train --help`).")
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["train"]:
+        from .train.cli import main as train_main
+
+        raise SystemExit(train_main(argv[1:]))
     if argv[:1] == ["validate"]:
         from . import validate
 

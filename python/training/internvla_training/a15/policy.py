@@ -134,22 +134,26 @@ class A15Policy:
     @torch.no_grad()
     def run_prefix(self, pre: Prepared, dtype=torch.float32) -> Prefix:
         vlm = self.net.vlm
-        text_cfg = vlm.config.text_config
-        cache = DynamicCache(config=text_cfg)
+        cache = DynamicCache(config=vlm.config.text_config)
         pixel_values = pre.pixel_values.to(dtype)
         features = torch.cat(vlm.model.get_image_features(pixel_values, pre.image_grid_thw).pooler_output, dim=0)
         vlm.model(input_ids=pre.input_ids, pixel_values=pixel_values, image_grid_thw=pre.image_grid_thw,
                   mm_token_type_ids=pre.mm_token_type_ids, position_ids=pre.positions, past_key_values=cache,
                   use_cache=True)
+        return self.prefix_from_cache(cache, pre.positions.amax(dim=-1), pre.input_ids.shape[1], features)
+
+    def prefix_from_cache(self, cache: DynamicCache, max_position: torch.Tensor, length: int,
+                          image_features: torch.Tensor | None) -> Prefix:
+        """The K/V the expert reads (full-attention layers, after k_norm and RoPE) from a VLM forward's
+        cache; the trainer calls it on its own (grad-carrying) prefix forward."""
         kv, gdn = {}, {}
-        for i, kind in enumerate(text_cfg.layer_types):
+        for i, kind in enumerate(self.net.vlm.config.text_config.layer_types):
             layer = cache.layers[i]
             if kind == FULL:
                 kv[i] = (layer.keys.clone(), layer.values.clone())
             elif isinstance(layer, LinearAttentionLayer) and layer.recurrent_states[0] is not None:
                 gdn[i] = (layer.conv_states[0][:, :, 1:].clone(), layer.recurrent_states[0].clone())
-        return Prefix(kv=kv, max_position=pre.positions.amax(dim=-1), length=pre.input_ids.shape[1],
-                      image_features=features, gdn_cache=gdn)
+        return Prefix(kv=kv, max_position=max_position, length=length, image_features=image_features, gdn_cache=gdn)
 
     # ---- suffix (§4)
     def foresight(self) -> torch.Tensor:
@@ -219,6 +223,15 @@ class A15Policy:
     def velocity(self, prefix: Prefix, x_t: torch.Tensor, t: torch.Tensor, opts: ExpertOptions = ExpertOptions(),
                  taps: dict | None = None) -> torch.Tensor:
         """One official denoise step: the whole 100-token suffix through the expert."""
+        return self.suffix_forward(prefix, x_t, t, opts, taps)[0]
+
+    def suffix_forward(self, prefix: Prefix, x_t: torch.Tensor, t: torch.Tensor,
+                       opts: ExpertOptions = ExpertOptions(), taps: dict | None = None,
+                       prefix_blocked: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The suffix through the expert (no torch.no_grad: the trainer runs it with gradients).
+        prefix_blocked [B, P] bool: prefix columns no suffix token may see (training: the FAST span
+        from its first token to the end, and padding, M 642-655); None at inference. Returns
+        (velocity [B, 50, 32], expert output after its final norm [B, 100, He])."""
         batch = x_t.shape[0]
         fs = self.foresight()[None].expand(batch, -1, -1)
         act, te = self.action_tokens(x_t, t)
@@ -226,6 +239,10 @@ class A15Policy:
         n_fs, n_act = fs.shape[1], act.shape[1]
         positions = self.suffix_positions(prefix, 0, n_fs + n_act, opts)
         mask = self.suffix_mask(prefix.length, n_fs, n_act, batch, x_t.dtype, opts)
+        if prefix_blocked is not None:
+            blocked = torch.zeros(mask.shape, dtype=torch.bool)
+            blocked[:, 0, :, : prefix.length] = prefix_blocked[:, None, :]
+            mask = mask.masked_fill(blocked, MASK_NEG)
         kv_before = {i: [kv] for i, kv in prefix.kv.items()}
         gdn_state = None
         if opts.gdn_from_vlm:
@@ -234,7 +251,7 @@ class A15Policy:
         out, _ = self.run_expert(suffix, positions, kv_before, mask, gdn_state=gdn_state, taps=layer_taps)
         if taps is not None:
             taps.update({"te": te, "foresight": fs, "action_tokens": act, "norm": out, **layer_taps})
-        return self.net.model.action_out_proj(out[:, -n_act:])
+        return self.net.model.action_out_proj(out[:, -n_act:]), out
 
     @torch.no_grad()
     def velocity_standard_backend(self, prefix: Prefix, x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:

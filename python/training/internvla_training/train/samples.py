@@ -1,0 +1,236 @@
+"""Training samples → model inputs in the official training layout (spec/official_model.md §3.3,
+§3.4, §5; transform_internvla_a1_5.py train branch, `internvla_ref.prompt.training_sample`).
+
+A robot sample is `{"images": {camera: uint8 [H, W, 3]}, "state": f32 [S], "actions": f32 [50, A],
+"task": str}` plus optionally `"subtask": str`, `"video": uint8 [5, H, W, 3]` (the primary camera at
+the chunk offsets of §7) and `"episode"`, `"frame"` (named in errors). A VQA sample is
+`{"images": …, "question": str, "answer": str}`.
+
+Robot samples are rendered with the assistant turn `{subtask}; {FAST tokens}` (or the FAST tokens
+alone) and labelled from the first assistant token (label mode BOTH) or the first FAST token (FAST);
+VQA samples put the question as the task and label the answer. `Batch.fast_start` is the index of
+the first FAST token: the expert sees prefix columns [0, fast_start) and its positions are anchored
+at the token before it (M 642-655, 1160-1182), so a sample without subtask gives the expert exactly
+the inference prefix.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+
+import numpy as np
+import torch
+
+from internvla_ref import prompt
+from ..a15.processing import normalize, resize_with_pad, u8_to_float
+
+IGNORE = -100
+
+
+class BadSample(ValueError):
+    """A sample that cannot be trained on; the message names the episode, frame and field."""
+
+
+def where(sample: dict) -> str:
+    return f"episode {sample.get('episode', '?')} frame {sample.get('frame', '?')}"
+
+
+def check_robot_sample(sample: dict, cameras: list[str], state_dim: int, action_dim: int, chunk: int) -> None:
+    """Raises BadSample naming the episode, frame and field on the errors the issue lists."""
+    at = where(sample)
+    images = sample.get("images") or {}
+    missing = [c for c in cameras[:1] if c not in images]
+    if missing:
+        raise BadSample(f"{at}: images lacks the primary camera {missing[0]!r} (has {sorted(images)})")
+    for name, img in images.items():
+        if not (isinstance(img, np.ndarray) and img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3):
+            raise BadSample(f"{at}: images[{name!r}] must be uint8 [H, W, 3], got "
+                            f"{getattr(img, 'dtype', type(img))} {getattr(img, 'shape', '')}")
+    state = np.asarray(sample.get("state"), dtype=np.float32)
+    if state.ndim != 1 or state.shape[0] != state_dim:
+        raise BadSample(f"{at}: state has shape {list(state.shape)}, expected [{state_dim}]")
+    if not np.all(np.isfinite(state)):
+        raise BadSample(f"{at}: state has non-finite values at {np.flatnonzero(~np.isfinite(state)).tolist()}")
+    actions = np.asarray(sample.get("actions"), dtype=np.float32)
+    if actions.ndim != 2 or actions.shape != (chunk, action_dim):
+        raise BadSample(f"{at}: actions has shape {list(actions.shape)}, expected [{chunk}, {action_dim}]")
+    if not np.all(np.isfinite(actions)):
+        bad = np.argwhere(~np.isfinite(actions))[0].tolist()
+        raise BadSample(f"{at}: actions has non-finite values (first at step {bad[0]}, dim {bad[1]})")
+
+
+class SkipLog:
+    """Counts skipped samples by reason; training never drops data silently."""
+
+    def __init__(self):
+        self.counts: Counter[str] = Counter()
+        self.first: dict[str, str] = {}
+
+    def skip(self, reason: str, message: str) -> None:
+        self.counts[reason] += 1
+        self.first.setdefault(reason, message)
+
+    def report(self) -> str:
+        if not self.counts:
+            return "skipped samples: none"
+        return "skipped samples: " + "; ".join(f"{n} × {r} (first: {self.first[r]})"
+                                               for r, n in sorted(self.counts.items()))
+
+
+@dataclasses.dataclass
+class Batch:
+    input_ids: torch.Tensor  # [B, P] right-padded
+    attention_mask: torch.Tensor  # [B, P]
+    labels: torch.Tensor  # [B, P], IGNORE outside the label tokens
+    mm_token_type_ids: torch.Tensor
+    pixel_values: torch.Tensor
+    image_grid_thw: torch.Tensor
+    positions: torch.Tensor  # [3, B, P] mRoPE positions (get_rope_index)
+    fast_start: torch.Tensor  # [B] first FAST token, -1 for VQA rows
+    actions: torch.Tensor  # [B, 50, max_action_dim] normalised, reordered, zero-padded (zeros for VQA)
+    robot: torch.Tensor  # [B] bool: rows with an action target
+    video: torch.Tensor | None  # [B, 5, 3, H, W] float in [0, 1] of the robot rows with a clip, or None
+    video_rows: torch.Tensor  # [B] bool: rows whose clip is in `video`
+    task_ids: list[list[int]]  # token ids of each task (stage 0's context)
+
+
+class Batcher:
+    """Builds `Batch`es with the policy's processor, FAST tokenizer, embodiment and stats."""
+
+    def __init__(self, policy, fast, subtask_prob: float = 0.5, seed: int = 0):
+        self.policy = policy
+        self.fast = fast
+        self.subtask_prob = subtask_prob
+        self.rng = np.random.default_rng(seed)
+        self.processor = policy.processor
+        self.tokenizer = policy.processor.tokenizer
+        self.action_min = policy.action_token_min
+
+    def normalized_actions(self, sample: dict) -> np.ndarray:
+        """[50, A] raw → [50, A] in model units: minus the state on delta dims, then mean/std."""
+        emb = self.policy.embodiment
+        a = np.asarray(sample["actions"], dtype=np.float32)
+        state = np.asarray(sample["state"], dtype=np.float32)
+        delta = np.asarray(emb.action_delta, dtype=bool)
+        a = a - np.where(delta, state, np.float32(0.0))[None, :]
+        return normalize(a, self.policy.action_stats, emb.normalization)
+
+    def _views(self, sample: dict) -> list[torch.Tensor]:
+        images = sample["images"]
+        return [resize_with_pad(u8_to_float(images[c])) for c in self.policy.embodiment.cameras if c in images]
+
+    def _texts(self, sample: dict, n_views: int) -> tuple[str, str, np.ndarray | None]:
+        """(full training text, the prompt it starts with (generation prompt added), actions)."""
+        emb, cfg = self.policy.embodiment, self.policy.config
+        template = self.processor.chat_template
+        if "question" in sample:  # VQA: the question takes the task's place, no state, answer labelled
+            user = prompt.user_text(sample["question"], None, emb.control_mode, output="<SubTask>",
+                                    tokenize_state=False)
+            full = prompt.render(self.tokenizer, template, prompt.messages(n_views, user, sample["answer"]), False)
+            head = prompt.render(self.tokenizer, template, prompt.messages(n_views, user), True)
+            return full, head, None
+        state = np.asarray(sample["state"], dtype=np.float32)
+        max_dim = cfg["max_state_dim"]
+        normalized = np.zeros(max_dim, dtype=np.float32)
+        normalized[: emb.state_dim] = normalize(state, self.policy.state_stats, emb.normalization)
+        actions = self.normalized_actions(sample)
+        fast_ids = self.fast.encode(actions.astype(np.float64))
+        bad = [k for k in fast_ids if not 0 <= k < prompt.NUM_ACTION_TOKENS]
+        if bad:
+            raise BadSample(f"{where(sample)}: FAST id {bad[0]} outside the {prompt.NUM_ACTION_TOKENS} action tokens")
+        action_text = "".join(prompt.action_token(k) for k in fast_ids)
+        subtask = sample.get("subtask")
+        use_sub = bool(subtask) and self.rng.random() < self.subtask_prob
+        output = "<SubTask, Action>" if use_sub else "<Action>"
+        assistant = f"{subtask}; {action_text}" if use_sub else action_text
+        user = prompt.user_text(sample["task"], normalized, emb.control_mode, output=output, max_state_dim=max_dim)
+        full = prompt.render(self.tokenizer, template, prompt.messages(n_views, user, assistant), False)
+        head = prompt.render(self.tokenizer, template, prompt.messages(n_views, user), True)
+        assert full.startswith(head), "the training text must start with its generation prompt"
+        return full, head, actions
+
+    def make(self, samples: list[dict]) -> Batch:
+        cfg = self.policy.config
+        views, texts, heads, actions = [], [], [], []
+        for s in samples:
+            v = self._views(s)
+            full, head, a = self._texts(s, len(v))
+            views.append(v)
+            texts.append(full)
+            heads.append(head)
+            actions.append(a)
+        flat = [img for v in views for img in v]
+        enc = self.processor(text=texts, images=flat, do_rescale=False, return_tensors="pt", padding=True)
+        ids, attn = enc["input_ids"], enc["attention_mask"]
+        grid = enc["image_grid_thw"]
+        merge = self.processor.image_processor.merge_size
+        labels = ids.clone()
+        labels[attn == 0] = IGNORE
+        fast_start = torch.full((len(samples),), -1, dtype=torch.int64)
+        grid_i = 0
+        for b, s in enumerate(samples):
+            per_view = [int(grid[grid_i + k].prod()) // merge ** 2 for k in range(len(views[b]))]
+            grid_i += len(views[b])
+            head_len = _expanded_len(self.tokenizer, heads[b], per_view)
+            row = ids[b]
+            is_fast = (row >= self.action_min) & (row < self.action_min + prompt.NUM_ACTION_TOKENS)
+            if actions[b] is not None:
+                first = int(torch.nonzero(is_fast)[0]) if bool(is_fast.any()) else -1
+                if first < 0:
+                    raise BadSample(f"{where(s)}: no FAST token survived tokenization")
+                fast_start[b] = first
+                # label mode FAST labels from the first FAST token, BOTH from the assistant text
+                cut = first if texts[b][len(heads[b]):].startswith("<robot_action_") else head_len
+            else:
+                cut = head_len
+            labels[b, :cut] = IGNORE
+        positions, _ = self.policy.net.vlm.model.get_rope_index(ids, enc["mm_token_type_ids"], image_grid_thw=grid,
+                                                                attention_mask=attn)
+        robot = torch.tensor([a is not None for a in actions])
+        act = torch.zeros(len(samples), cfg["chunk_size"], cfg["max_action_dim"])
+        reorder = self.policy.embodiment.action_reorder
+        for b, a in enumerate(actions):
+            if a is not None:
+                act[b][:, reorder] = torch.from_numpy(a)
+        video_rows = torch.tensor([a is not None and s.get("video") is not None for s, a in zip(samples, actions)])
+        video = None
+        if bool(video_rows.any()):
+            clips = [torch.from_numpy(np.asarray(s["video"])).permute(0, 3, 1, 2).float() / 255.0
+                     for s, keep in zip(samples, video_rows) if keep]
+            video = torch.stack(clips)
+        task_ids = [self.tokenizer(str(s.get("task", s.get("question", ""))), add_special_tokens=False)["input_ids"]
+                    for s in samples]
+        return Batch(ids, attn, labels, enc["mm_token_type_ids"], enc["pixel_values"], grid, positions, fast_start,
+                     act, robot, video, video_rows, task_ids)
+
+
+def _expanded_len(tokenizer, text: str, per_view: list[int]) -> int:
+    """Token count of `text` after the processor's image-pad expansion (one pad per image token)."""
+    parts = text.split(prompt.IMAGE_TOKEN)
+    if len(parts) - 1 != len(per_view):
+        raise ValueError(f"{len(parts) - 1} image pads in the prompt, {len(per_view)} views")
+    expanded = parts[0] + "".join(prompt.IMAGE_TOKEN * n + p for n, p in zip(per_view, parts[1:]))
+    return len(tokenizer(expanded, add_special_tokens=False)["input_ids"])
+
+
+def state_action_stats(samples, state_dim: int, action_dim: int, delta: list[bool]) -> dict:
+    """stats.json entries (`observation.state`, `action`) from the data: mean, std, min, max, q01,
+    q99, count; actions on delta dims are taken relative to the state, as the policy predicts them."""
+    states, acts = [], []
+    d = np.asarray(delta, dtype=bool)
+    for s in samples:
+        st = np.asarray(s["state"], dtype=np.float64)
+        a = np.asarray(s["actions"], dtype=np.float64)
+        states.append(st)
+        acts.append(a - np.where(d, st, 0.0)[None, :])
+    S = np.stack(states)
+    A = np.concatenate(acts)
+
+    def entry(x):
+        std = np.maximum(x.std(0), 1e-3)  # a constant dim must not blow up the normalisation
+        return {"mean": x.mean(0).tolist(), "std": std.tolist(), "min": x.min(0).tolist(), "max": x.max(0).tolist(),
+                "q01": np.quantile(x, 0.01, axis=0).tolist(), "q99": np.quantile(x, 0.99, axis=0).tolist(),
+                "count": [int(x.shape[0])]}
+    assert S.shape[1] == state_dim and A.shape[1] == action_dim, (S.shape, A.shape)
+    return {"observation.state": entry(S), "action": entry(A)}
