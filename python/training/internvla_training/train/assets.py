@@ -30,7 +30,7 @@ class ModelSize:
     vision tower with a 2×2 merger, an expert with the VLM's layer pattern)."""
     hidden: int = 64
     intermediate: int = 128
-    layer_types: tuple[str, ...] = (L, F, L, F)
+    layer_types: tuple[str, ...] = (L, F)
     heads: int = 2
     kv_heads: int = 1
     head_dim: int = 32
@@ -38,7 +38,7 @@ class ModelSize:
     linear_v_heads: int = 2
     linear_k_dim: int = 16
     linear_v_dim: int = 16
-    vision_depth: int = 2
+    vision_depth: int = 1
     vision_hidden: int = 48
     vision_heads: int = 2
     patch: int = 14

@@ -75,9 +75,10 @@ class CsvLog:
 
 def run(name: str, stage: int, params: list[torch.nn.Parameter], modules: dict[str, torch.nn.Module],
         loss_fn: Callable[[int, torch.Generator], dict], schedule: Schedule, seed: int, ckpt_dir: Path,
-        log: CsvLog, skipped: Callable[[], int] = lambda: 0) -> list[dict]:
+        log: CsvLog, skipped: Callable[[], int] = lambda: 0, stop_at: int | None = None) -> list[dict]:
     """Runs `schedule.steps` optimizer steps of `loss_fn(step, generator) → {"total": …, …}` on
-    `params`; resumes from `ckpt_dir/{name}.pt` when it exists. Returns the logged rows of this call."""
+    `params`; resumes from `ckpt_dir/{name}.pt` when it exists. `stop_at`: return after that many
+    steps (checkpointed), as an interrupted run would. Returns the logged rows of this call."""
     ckpt_dir = Path(ckpt_dir)
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     ckpt = ckpt_dir / f"{name}.pt"
@@ -113,9 +114,11 @@ def run(name: str, stage: int, params: list[torch.nn.Parameter], modules: dict[s
         rows.append(row)
         bar.set_postfix({k: f"{row[k]:.3f}" for k in ("total", "ce", "flow", "video") if k in row})
         done = step + 1
-        if done % schedule.checkpoint_every == 0 or done == schedule.steps:
+        if done % schedule.checkpoint_every == 0 or done == schedule.steps or done == stop_at:
             atomic_save({"modules": {k: m.state_dict() for k, m in modules.items()}, "optimizer": opt.state_dict(),
                          "scheduler": sched.state_dict(), "step": done}, ckpt)
+        if done == stop_at:
+            break
     bar.close()
     return rows
 

@@ -93,6 +93,7 @@ class Batch:
     video: torch.Tensor | None  # [B, 5, 3, H, W] float in [0, 1] of the robot rows with a clip, or None
     video_rows: torch.Tensor  # [B] bool: rows whose clip is in `video`
     task_ids: list[list[int]]  # token ids of each task (stage 0's context)
+    video_keys: list[tuple]  # (episode, frame) of each clip in `video` (the latents are cached by it)
 
 
 class Batcher:
@@ -106,6 +107,9 @@ class Batcher:
         self.processor = policy.processor
         self.tokenizer = policy.processor.tokenizer
         self.action_min = policy.action_token_min
+        self.image_token_id = self.tokenizer.convert_tokens_to_ids(prompt.IMAGE_TOKEN)
+        self.pixel_cache: dict = {}
+        self.cache_limit = 20_000
 
     def normalized_actions(self, sample: dict) -> np.ndarray:
         """[50, A] raw → [50, A] in model units: minus the state on delta dims, then mean/std."""
@@ -120,12 +124,14 @@ class Batcher:
         images = sample["images"]
         return [resize_with_pad(u8_to_float(images[c])) for c in self.policy.embodiment.cameras if c in images]
 
-    def _texts(self, sample: dict, n_views: int) -> tuple[str, str, np.ndarray | None]:
+    def _texts(self, sample: dict, n_views: int, generator: torch.Generator | None = None
+               ) -> tuple[str, str, np.ndarray | None]:
         """(full training text, the prompt it starts with (generation prompt added), actions)."""
         emb, cfg = self.policy.embodiment, self.policy.config
         template = self.processor.chat_template
-        if "question" in sample:  # VQA: the question takes the task's place, no state, answer labelled
-            user = prompt.user_text(sample["question"], None, emb.control_mode, output="<SubTask>",
+        if "answer" in sample:  # VQA: the question takes the task's place, no state, answer labelled
+            question = sample.get("question", sample.get("task", ""))
+            user = prompt.user_text(question, None, sample.get("mode", emb.control_mode), output="<SubTask>",
                                     tokenize_state=False)
             full = prompt.render(self.tokenizer, template, prompt.messages(n_views, user, sample["answer"]), False)
             head = prompt.render(self.tokenizer, template, prompt.messages(n_views, user), True)
@@ -141,7 +147,8 @@ class Batcher:
             raise BadSample(f"{where(sample)}: FAST id {bad[0]} outside the {prompt.NUM_ACTION_TOKENS} action tokens")
         action_text = "".join(prompt.action_token(k) for k in fast_ids)
         subtask = sample.get("subtask")
-        use_sub = bool(subtask) and self.rng.random() < self.subtask_prob
+        draw = float(torch.rand(1, generator=generator)) if generator is not None else self.rng.random()
+        use_sub = bool(subtask) and draw < self.subtask_prob
         output = "<SubTask, Action>" if use_sub else "<Action>"
         assistant = f"{subtask}; {action_text}" if use_sub else action_text
         user = prompt.user_text(sample["task"], normalized, emb.control_mode, output=output, max_state_dim=max_dim)
@@ -150,28 +157,54 @@ class Batcher:
         assert full.startswith(head), "the training text must start with its generation prompt"
         return full, head, actions
 
-    def make(self, samples: list[dict]) -> Batch:
+    def pixels(self, sample: dict) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Per view (pixel_values, image_grid_thw) from the Qwen image processor, cached per
+        (episode, frame) since a frame is drawn many times."""
+        key = (sample.get("episode"), sample.get("frame"), "answer" in sample)
+        if key[0] is not None and key in self.pixel_cache:
+            return self.pixel_cache[key]
+        views = self._views(sample)
+        out = self.processor.image_processor(images=views, do_rescale=False, return_tensors="pt")
+        merge2 = self.processor.image_processor.merge_size ** 2
+        sizes = [int(g.prod()) for g in out["image_grid_thw"]]
+        values = list(torch.split(out["pixel_values"], sizes))
+        grids = list(out["image_grid_thw"])
+        assert all(s % merge2 == 0 for s in sizes)
+        if key[0] is not None and len(self.pixel_cache) < self.cache_limit:
+            self.pixel_cache[key] = (values, grids)
+        return values, grids
+
+    def make(self, samples: list[dict], generator: torch.Generator | None = None) -> Batch:
+        """The processor's output (Qwen3VLProcessor: image pads expanded, right padding), built from
+        cached per-view image-processor outputs and the tokenizer (the same ids; tested). The
+        subtask-or-not draw comes from `generator` when given (the step's, for exact resumes)."""
         cfg = self.policy.config
-        views, texts, heads, actions = [], [], [], []
+        n_views, texts, heads, actions, pix, grids = [], [], [], [], [], []
+        merge2 = self.processor.image_processor.merge_size ** 2
+        expanded = []
         for s in samples:
-            v = self._views(s)
-            full, head, a = self._texts(s, len(v))
-            views.append(v)
+            values, grid = self.pixels(s)
+            full, head, a = self._texts(s, len(values), generator)
+            n_views.append(len(values))
             texts.append(full)
             heads.append(head)
             actions.append(a)
-        flat = [img for v in views for img in v]
-        enc = self.processor(text=texts, images=flat, do_rescale=False, return_tensors="pt", padding=True)
+            pix += values
+            grids += grid
+            expanded.append(_expand(full, [int(g.prod()) // merge2 for g in grid]))
+        enc = self.tokenizer(expanded, padding=True, return_tensors="pt", add_special_tokens=False)
         ids, attn = enc["input_ids"], enc["attention_mask"]
-        grid = enc["image_grid_thw"]
+        mm = (ids == self.image_token_id).to(torch.int64) * attn
+        grid = torch.stack(grids)
+        enc = {"pixel_values": torch.cat(pix), "mm_token_type_ids": mm}
         merge = self.processor.image_processor.merge_size
         labels = ids.clone()
         labels[attn == 0] = IGNORE
         fast_start = torch.full((len(samples),), -1, dtype=torch.int64)
         grid_i = 0
         for b, s in enumerate(samples):
-            per_view = [int(grid[grid_i + k].prod()) // merge ** 2 for k in range(len(views[b]))]
-            grid_i += len(views[b])
+            per_view = [int(grid[grid_i + k].prod()) // merge ** 2 for k in range(n_views[b])]
+            grid_i += n_views[b]
             head_len = _expanded_len(self.tokenizer, heads[b], per_view)
             row = ids[b]
             is_fast = (row >= self.action_min) & (row < self.action_min + prompt.NUM_ACTION_TOKENS)
@@ -201,17 +234,22 @@ class Batcher:
             video = torch.stack(clips)
         task_ids = [self.tokenizer(str(s.get("task", s.get("question", ""))), add_special_tokens=False)["input_ids"]
                     for s in samples]
-        return Batch(ids, attn, labels, enc["mm_token_type_ids"], enc["pixel_values"], grid, positions, fast_start,
-                     act, robot, video, video_rows, task_ids)
+        video_keys = [(s.get("episode"), s.get("frame")) for s, keep in zip(samples, video_rows) if keep]
+        return Batch(ids, attn, labels, mm, enc["pixel_values"], grid, positions, fast_start,
+                     act, robot, video, video_rows, task_ids, video_keys)
 
 
-def _expanded_len(tokenizer, text: str, per_view: list[int]) -> int:
-    """Token count of `text` after the processor's image-pad expansion (one pad per image token)."""
+def _expand(text: str, per_view: list[int]) -> str:
+    """The processor's image-pad expansion: the k-th `<|image_pad|>` becomes per_view[k] of them."""
     parts = text.split(prompt.IMAGE_TOKEN)
     if len(parts) - 1 != len(per_view):
         raise ValueError(f"{len(parts) - 1} image pads in the prompt, {len(per_view)} views")
-    expanded = parts[0] + "".join(prompt.IMAGE_TOKEN * n + p for n, p in zip(per_view, parts[1:]))
-    return len(tokenizer(expanded, add_special_tokens=False)["input_ids"])
+    return parts[0] + "".join(prompt.IMAGE_TOKEN * n + p for n, p in zip(per_view, parts[1:]))
+
+
+def _expanded_len(tokenizer, text: str, per_view: list[int]) -> int:
+    """Token count of `text` after the image-pad expansion."""
+    return len(tokenizer(_expand(text, per_view), add_special_tokens=False)["input_ids"])
 
 
 def state_action_stats(samples, state_dim: int, action_dim: int, delta: list[bool]) -> dict:

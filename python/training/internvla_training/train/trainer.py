@@ -63,6 +63,7 @@ class Trainer:
         self.policy: a15.A15Policy | None = None
         self.video: VideoGenerator | None = None
         self.fast: FastReference | None = None
+        self.latent_cache: dict = {}
 
     # ---------------------------------------------------------------- data
     def robot_sample(self, index: int) -> dict | None:
@@ -146,6 +147,17 @@ class Trainer:
                  self.s.seed, self.work / "checkpoints", self.csv, lambda: sum(self.skips.counts.values()))
         gen.freeze()
 
+    def latents(self, batch) -> torch.Tensor:
+        """VAE latents of the batch's clips, cached per (episode, frame): the VAE is frozen."""
+        if any(k[0] is None for k in batch.video_keys):  # unnamed samples: nothing to cache by
+            return self.video.encode(batch.video)
+        todo = [i for i, k in enumerate(batch.video_keys) if k not in self.latent_cache]
+        if todo:
+            fresh = self.video.encode(batch.video[todo])
+            for j, i in enumerate(todo):
+                self.latent_cache[batch.video_keys[i]] = fresh[j]
+        return torch.stack([self.latent_cache[k] for k in batch.video_keys])
+
     def policy_stage(self, stage: int) -> list[dict]:
         schedule = self.s.stage1 if stage == 1 else self.s.stage2
         net = self.policy.net
@@ -154,8 +166,8 @@ class Trainer:
         params = [p for p in net.parameters() if p.requires_grad]
 
         def loss_fn(step, g):
-            batch = self.batcher.make(self.batch_samples(g, schedule.batch_size))
-            latents = self.video.encode(batch.video) if (stage >= 2 and batch.video is not None) else None
+            batch = self.batcher.make(self.batch_samples(g, schedule.batch_size), g)
+            latents = self.latents(batch) if (stage >= 2 and batch.video is not None) else None
             return compute_losses(self.policy, batch, stage, self.video, latents, self.s.weights, g)
 
         rows = loop.run(f"stage{stage}", stage, params, {"policy": net}, loss_fn, schedule, self.s.seed,

@@ -116,12 +116,37 @@ def load_generator(directory: Path, frame_size: int | None = None) -> VideoGener
         if not (directory / sub / "config.json").is_file():
             raise FileNotFoundError(f"video generator {directory}: no {sub}/config.json (expected the diffusers "
                                     "layout of Wan2.2-TI2V-5B-Diffusers: transformer/ and vae/)")
-    transformer = WanTransformer3DModel.from_pretrained(str(directory / "transformer"), torch_dtype=torch.float32)
-    vae = AutoencoderKLWan.from_pretrained(str(directory / "vae"), torch_dtype=torch.float32)
+    transformer = _from_directory(WanTransformer3DModel, directory / "transformer")
+    vae = _from_directory(AutoencoderKLWan, directory / "vae")
     if frame_size is None:
         marker = directory / "frame_size.txt"
         frame_size = int(marker.read_text()) if marker.is_file() else 224
     return VideoGenerator(transformer, vae, frame_size).freeze()
+
+
+def _from_directory(cls, folder: Path) -> nn.Module:
+    """`cls.from_config(config.json)` + its safetensors weights (one file, or the shards an
+    `*.safetensors.index.json` lists), strict, upcast to f32. diffusers' own `from_pretrained` needs
+    `accelerate` for the Wan classes (their `_keep_in_fp32_modules`), which the pinned stack lacks."""
+    import json
+
+    import safetensors.torch
+    model = cls.from_config(json.loads((folder / "config.json").read_text()))
+    index = sorted(folder.glob("*.safetensors.index.json"))
+    if index:
+        files = sorted(set(json.loads(index[0].read_text())["weight_map"].values()))
+    else:
+        files = [p.name for p in sorted(folder.glob("*.safetensors"))]
+    if not files:
+        raise FileNotFoundError(f"video generator {folder}: no *.safetensors weights")
+    state = {}
+    for name in files:
+        state.update(safetensors.torch.load_file(str(folder / name)))
+    missing, unexpected = model.load_state_dict({k: v.float() for k, v in state.items()}, strict=False)
+    if missing or unexpected:
+        raise ValueError(f"video generator {folder}: weights do not fit the config: missing {missing[:5]}, "
+                         f"unexpected {unexpected[:5]}")
+    return model.float()
 
 
 @contextlib.contextmanager

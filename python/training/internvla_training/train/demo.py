@@ -1,0 +1,110 @@
+"""`python -m internvla_training demo --out DIR`: the demo bundle from scratch, seeded.
+
+    python -m internvla_training demo --out DIR [--seed 0] [--train-episodes N] [--work DIR]
+        [--stage0-steps N] [--stage1-steps N] [--stage2-steps N] [--batch B] [--threads 1]
+
+Steps: expert episodes of the planar-arm task (internvla_training.sim: `--train-episodes` training
+episodes and 2 held-out-binding demo episodes, ROS 2 MCAP) → the MCAP dataset (the runtime's `[mcap]`
+alignment) and a synthetic VQA set → stats, the task tokenizer and the FAST fit on the training
+actions → stage 0 (the tiny Wan on the episodes' frames, then frozen) → stage 1 → stage 2 → DIR:
+the bundle in the official layout (config.json, model.safetensors, stats.json, vlm/), embodiment.toml
+with the `[mcap]` map, fast/ (the FAST tokenizer of the labels), planar_arm.urdf, episodes/ (the 2
+held-out demo episodes), training/ (losses.csv, losses.png, report.json). Single-threaded by default:
+on a shared 2-core machine one thread was several times faster per step than two.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from .. import a15
+
+from .trainer import Trainer, TrainSettings
+
+DEMO_HELDOUT_EPISODES = 2
+
+
+def demo_embodiment(toml_text: str) -> a15.Embodiment:
+    """The bundle's embodiment: the simulator's (two cameras, absolute joint targets, clip to stats),
+    with identity reorder into the model's slots."""
+    import tomllib
+    d = tomllib.loads(toml_text)
+    dim = int(d["state"]["dim"])
+    return a15.Embodiment(name=d["name"], robot=d["robot"], control_mode=d["control_mode"],
+                          normalization=d.get("normalization", "mean_std"), cameras=list(d["cameras"]),
+                          state_features=list(d["state"]["features"]), state_reorder=list(range(dim)),
+                          action_features=list(d["action"]["features"]),
+                          action_reorder=list(range(int(d["action"]["dim"]))),
+                          action_delta=[bool(x) for x in d["action"].get("delta", [False] * dim)],
+                          action_gripper=[], clip_to_stats=bool(d["action"].get("clip_to_stats", False)))
+
+
+def parse(argv):
+    p = argparse.ArgumentParser(prog="python -m internvla_training demo", description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--work", type=Path, help="episodes, logs, checkpoints (default OUT.work)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--train-episodes", type=int, default=160)
+    p.add_argument("--vqa", type=int, default=200, help="VQA samples (1 per batch)")
+    p.add_argument("--stage0-steps", type=int, default=150)
+    p.add_argument("--stage1-steps", type=int, default=150)
+    p.add_argument("--stage2-steps", type=int, default=700)
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--bf16", action="store_true")
+    p.add_argument("--threads", type=int, default=1)
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse(sys.argv[1:] if argv is None else argv)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    from ..data import EpisodeDataset, SimVqaDataset
+    from ..sim import URDF_PATH
+    from ..sim.episodes import generate_episodes
+
+    clock = time.perf_counter()
+    work = args.work or args.out.with_name(args.out.name + ".work")
+    episodes = work / "episodes"
+    train_paths = generate_episodes(episodes / "train", args.train_episodes, args.seed, "train")
+    held_paths = generate_episodes(episodes / "heldout", DEMO_HELDOUT_EPISODES, args.seed, "heldout")
+    toml_text = (episodes / "train" / "embodiment.toml").read_text()
+    t_episodes = time.perf_counter() - clock
+    dataset = EpisodeDataset.from_mcap(train_paths, episodes / "train" / "embodiment.toml")
+    print(dataset.report(), flush=True)
+    vqa_set = SimVqaDataset(args.vqa, seed=args.seed)
+    vqa = [vqa_set[i] for i in range(len(vqa_set))]
+    s = TrainSettings(seed=args.seed)
+    for sched, steps in ((s.stage0, args.stage0_steps), (s.stage1, args.stage1_steps), (s.stage2, args.stage2_steps)):
+        sched.steps, sched.batch_size, sched.bf16 = steps, args.batch, args.bf16
+    s.stage1.lr = s.stage2.lr = args.lr
+    trainer = Trainer(dataset, demo_embodiment(toml_text), work, s, vqa=vqa)
+    times = trainer.run_all()
+    mcap = toml_text[toml_text.index("[mcap]"):]
+    trainer.export(args.out, mcap)
+    shutil.copyfile(URDF_PATH, args.out / Path(URDF_PATH).name)
+    (args.out / "episodes").mkdir(exist_ok=True)
+    for p in held_paths:
+        shutil.copyfile(p, args.out / "episodes" / p.name)
+    (args.out / "training").mkdir(exist_ok=True)
+    for name in ("losses.csv", "losses.png", "skipped.json"):
+        shutil.copyfile(work / name, args.out / "training" / name)
+    report = {"seed": args.seed, "train_episodes": args.train_episodes, "train_samples": len(dataset),
+              "dataset": dataset.report(), "vqa_samples": len(vqa), "batch": args.batch, "threads": args.threads,
+              "steps": {"stage0": args.stage0_steps, "stage1": args.stage1_steps, "stage2": args.stage2_steps},
+              "lr": args.lr, "bf16": args.bf16, "skipped": dict(trainer.skips.counts),
+              "seconds": {"episodes": round(t_episodes, 1), **{k: round(v, 1) for k, v in times.items()},
+                          "total": round(time.perf_counter() - clock, 1)}}
+    (args.out / "training" / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    print(json.dumps(report["seconds"]))
+    return 0
+
+

@@ -1,0 +1,240 @@
+"""The trainer (issue 11) on a tiny synthetic batch: each loss term goes down under a few AdamW steps;
+the batch built from cached image-processor outputs equals the Qwen3-VL processor's; a resumed run
+takes exactly the step an uninterrupted run takes; the Wan loading path reads a diffusers directory
+with the real Wan2.2-TI2V-5B config keys; bad samples give a clear error or are counted by reason;
+an exported bundle loads in Rust (`validate`, through `internvla`) with actions ≤ 1e-4 from PyTorch.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from internvla_ref.fast import FastReference
+from internvla_training import a15
+from internvla_training.train import assets, loop, losses, synthetic, video
+from internvla_training.train.samples import Batcher, BadSample, SkipLog, check_robot_sample, state_action_stats
+from internvla_training.train.trainer import Trainer, TrainSettings
+
+L, F = a15.LINEAR, a15.FULL
+SIZE = assets.ModelSize(hidden=32, intermediate=64, layer_types=(L, F), head_dim=16, linear_k_dim=8, linear_v_dim=8,
+                        vision_hidden=32, expert_hidden=32, expert_intermediate=64, vocab=400)
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("train")
+    data = synthetic.samples(6, seed=3)
+    emb = synthetic.embodiment()
+    stats = {emb.robot: state_action_stats(data, 3, 3, emb.action_delta)}
+    texts = [s["task"] for s in data] + [s["subtask"] for s in data] + ["what colour?", "red"]
+    assets.train_text_tokenizer(assets.task_corpus(texts, 0), root / "tok", SIZE.vocab)
+    gen = video.tiny_generator(0)
+    policy = assets.build_policy(SIZE, root / "tok", root / "vlm", emb, stats, gen.dim, seed=0)
+    chunks = [Batcher(policy, None).normalized_actions(s).astype(np.float64) for s in data]
+    fast = FastReference.fit(chunks, scale=10, vocab_size=512)
+    vqa = {"images": data[0]["images"], "task": "what colour?", "answer": "red", "episode": "vqa_0", "frame": 0}
+    batcher = Batcher(policy, fast, subtask_prob=0.5, seed=0)
+    batch = batcher.make(data[:3] + [vqa])
+    return {"root": root, "data": data, "emb": emb, "policy": policy, "gen": gen.freeze(), "batcher": batcher,
+            "batch": batch, "fast": fast}
+
+
+def test_batch_layout_matches_the_processor(setup):
+    """Ids, pixels, grids and mm types equal Qwen3VLProcessor's on the same texts and views; the
+    expert's anchor is the token before the first FAST token; labels start at the assistant turn."""
+    b, data = setup["batch"], setup["data"]
+    proc = setup["policy"].processor
+    batcher = Batcher(setup["policy"], setup["fast"], subtask_prob=1.0)  # no random draw between the two
+    texts = [batcher._texts(s, 2)[0] for s in data[:3]]
+    ref = proc(text=texts, images=[v for s in data[:3] for v in batcher._views(s)], do_rescale=False,
+               return_tensors="pt", padding=True)
+    mine = batcher.make(data[:3])
+    n = ref["input_ids"].shape[1]
+    assert torch.equal(mine.input_ids[:, :n], ref["input_ids"])
+    assert torch.equal(mine.mm_token_type_ids[:, :n].to(ref["mm_token_type_ids"].dtype), ref["mm_token_type_ids"])
+    assert torch.equal(mine.pixel_values, ref["pixel_values"]) and torch.equal(mine.image_grid_thw,
+                                                                                ref["image_grid_thw"])
+    lo = setup["policy"].action_token_min
+    for row in range(3):
+        first = int(b.fast_start[row])
+        assert lo <= int(b.input_ids[row, first]) and int(b.input_ids[row, first - 1]) < lo
+        assert (b.labels[row, :first] == -100).sum() >= first - 40  # at most the subtask text is labelled
+        assert (b.labels[row, first:] != -100).any()
+    assert int(b.fast_start[3]) == -1 and not bool(b.robot[3]) and (b.labels[3] != -100).any(), "VQA answer"
+
+
+def test_each_loss_goes_down(setup):
+    """CE (stage 1), flow matching and video (stage 2) each drop over 12 AdamW steps on one batch
+    with the step's noise fixed."""
+    policy, gen, batch = setup["policy"], setup["gen"], setup["batch"]
+    latents = gen.encode(batch.video)
+    before = {k: v.detach().clone() for k, v in policy.net.state_dict().items()}
+    policy.net.train()
+    params = [p for p in policy.net.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=3e-3)
+    history = []
+    for _ in range(12):
+        out = losses.compute_losses(policy, batch, 2, gen, latents, generator=torch.Generator().manual_seed(5))
+        opt.zero_grad()
+        out["total"].backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        history.append({k: float(v.detach()) for k, v in out.items()})
+    policy.net.load_state_dict(before)
+    policy.net.eval()
+    for key in ("ce", "flow", "video"):
+        first, last = history[0][key], history[-1][key]
+        assert last < 0.9 * first, f"{key}: {first:.4f} → {last:.4f}"
+    assert not any(p.requires_grad for p in gen.transformer.parameters()), "the video generator is frozen"
+
+
+def test_frozen_generator_gets_no_gradient_and_flow_ignores_fast(setup):
+    """Gradients of the flow loss do not depend on the FAST tokens: the expert never sees them."""
+    policy, batch = setup["policy"], setup["batch"]
+    other = batch.input_ids.clone()
+    lo = policy.action_token_min
+    for row in range(3):
+        first = int(batch.fast_start[row])
+        span = other[row, first:] >= lo
+        other[row, first:][span] = lo + (other[row, first:][span] - lo + 7) % 512
+    g = lambda: torch.Generator().manual_seed(9)  # noqa: E731
+    with torch.no_grad():
+        a = losses.compute_losses(policy, batch, 2, generator=g())["flow"]
+        import dataclasses
+        b = losses.compute_losses(policy, dataclasses.replace(batch, input_ids=other), 2, generator=g())["flow"]
+    assert float(a) == float(b)
+
+
+def test_resume_gives_the_same_next_step(setup, tmp_path):
+    policy, batcher, data = setup["policy"], setup["batcher"], setup["data"]
+    start = {k: v.detach().clone() for k, v in policy.net.state_dict().items()}
+    sched = loop.Schedule(steps=3, lr=1e-3, warmup=1, batch_size=2, checkpoint_every=100)
+
+    def loss_fn(step, g):
+        idx = torch.randint(len(data), (2,), generator=g).tolist()
+        return losses.compute_losses(policy, batcher.make([data[i] for i in idx], g), 2, generator=g)
+
+    def run(ckpt, stop_at=None):
+        ckpt.mkdir(exist_ok=True)
+        log = loop.CsvLog(ckpt / "log.csv")
+        rows = loop.run("s", 2, [p for p in policy.net.parameters() if p.requires_grad], {"p": policy.net}, loss_fn,
+                        sched, 0, ckpt, log, stop_at=stop_at)
+        log.close()
+        return rows
+
+    policy.net.load_state_dict(start)
+    straight = run(tmp_path / "a")
+    end_straight = {k: v.clone() for k, v in policy.net.state_dict().items()}
+    policy.net.load_state_dict(start)
+    first = run(tmp_path / "b", stop_at=2)
+    policy.net.load_state_dict(start)  # a fresh process: the weights come from the checkpoint
+    resumed = run(tmp_path / "b")
+    assert [r["step"] for r in first] == [1, 2] and [r["step"] for r in resumed] == [3]
+    assert resumed[0]["total"] == straight[2]["total"] and resumed[0]["lr"] == straight[2]["lr"]
+    end_resumed = {k: v.clone() for k, v in policy.net.state_dict().items()}
+    assert all(torch.equal(end_resumed[k], end_straight[k]) for k in end_straight), "resumed end state differs"
+    policy.net.load_state_dict(start)
+
+
+def test_wan_loading_path_with_real_config_keys(tmp_path):
+    """A diffusers directory in the Wan2.2-TI2V-5B-Diffusers layout (transformer/, vae/) whose
+    config.json files carry the real key set, at tiny values: load_generator reads it, frozen, and
+    its video loss runs with a context of the transformer's width."""
+    from diffusers import AutoencoderKLWan, WanTransformer3DModel
+    t_cfg = dict(video.TINY_TRANSFORMER)
+    v_cfg = dict(video.WAN22_TI2V_5B_VAE, base_dim=8, decoder_base_dim=8, z_dim=4, in_channels=12,
+                 out_channels=12, patch_size=2, latents_mean=[0.1] * 4, latents_std=[2.0] * 4,
+                 scale_factor_spatial=16)
+    assert set(t_cfg) == set(video.WAN22_TI2V_5B_TRANSFORMER) and set(v_cfg) == set(video.WAN22_TI2V_5B_VAE)
+    torch.manual_seed(0)
+    WanTransformer3DModel(**video._init_kwargs(t_cfg)).save_pretrained(str(tmp_path / "transformer"))
+    AutoencoderKLWan(**video._init_kwargs(v_cfg)).save_pretrained(str(tmp_path / "vae"))
+    for sub, cfg in (("transformer", t_cfg), ("vae", v_cfg)):
+        written = json.loads((tmp_path / sub / "config.json").read_text())
+        assert {k for k in cfg if not k.startswith("_")} <= set(written), sub
+    gen = video.load_generator(tmp_path, frame_size=64)
+    assert not any(p.requires_grad for p in gen.transformer.parameters())
+    assert gen.vae.config.latents_std == [2.0] * 4 and gen.dim == t_cfg["num_attention_heads"] * t_cfg[
+        "attention_head_dim"]
+    latents = gen.encode(torch.rand(1, 5, 3, 64, 64))
+    assert latents.shape == (1, 4, 2, 4, 4), latents.shape  # /16 spatially with the 5B's patchified VAE
+    context = torch.randn(1, 50, gen.dim, requires_grad=True)
+    video.video_flow_loss(gen, latents, context, torch.Generator().manual_seed(0)).backward()
+    assert context.grad is not None and float(context.grad.abs().sum()) > 0
+    with pytest.raises(FileNotFoundError, match="vae/config.json"):
+        (tmp_path / "vae" / "config.json").unlink()
+        video.load_generator(tmp_path)
+
+
+def test_bad_samples(setup, tmp_path):
+    emb, data = setup["emb"], setup["data"]
+    nan = dict(data[0], actions=data[0]["actions"].copy(), episode="ep7", frame=4)
+    nan["actions"][3, 1] = np.nan
+    with pytest.raises(BadSample, match=r"episode ep7 frame 4: actions has non-finite values \(first at step 3, dim 1\)"):
+        check_robot_sample(nan, emb.cameras, 3, 3, 50)
+    wide = dict(data[0], actions=np.zeros((50, 4), np.float32), episode="ep8")
+    with pytest.raises(BadSample, match=r"episode ep8 frame 0: actions has shape \[50, 4\], expected \[50, 3\]"):
+        check_robot_sample(wide, emb.cameras, 3, 3, 50)
+    state = dict(data[0], state=np.array([0.0, np.inf, 0.0], np.float32), episode="ep9")
+    with pytest.raises(BadSample, match=r"episode ep9 frame 0: state has non-finite values at \[1\]"):
+        check_robot_sample(state, emb.cameras, 3, 3, 50)
+    # in training, bad samples are skipped, counted by reason and written to skipped.json
+    trainer = Trainer([nan, wide, *data[1:4]], emb, tmp_path, TrainSettings(size=SIZE))
+    drawn = trainer.draw(torch.Generator().manual_seed(0), 12)
+    assert len(drawn) == 12 and all(s["episode"] not in ("ep7", "ep8") for s in drawn)
+    assert trainer.skips.counts["actions has non-finite values"] >= 1
+    assert trainer.skips.counts["actions has shape [50, 4], expected [50, 3]"] >= 1
+    assert "ep7" in trainer.skips.report()
+    with pytest.raises(ValueError, match="empty"):
+        Trainer([], emb, tmp_path, TrainSettings(size=SIZE))
+    only_bad = Trainer([nan], emb, tmp_path / "bad", TrainSettings(size=SIZE))
+    with pytest.raises(RuntimeError, match="no usable samples.*non-finite"):
+        only_bad.prepare()
+    assert isinstance(SkipLog().report(), str)
+
+
+def rust_module_or_skip():
+    try:
+        import internvla  # noqa: F401
+    except ImportError as e:
+        import os
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"CI=true: the Rust module `internvla` is not installed ({e})", pytrace=False)
+        pytest.skip(f"the Rust module `internvla` is not installed ({e})")
+
+
+def test_export_loads_in_rust_with_matching_actions(setup, tmp_path):
+    """A short stage-2 run exported in the official layout; `validate` (Rust through `internvla` vs
+    the PyTorch reference on the bundle as loaded from disk) passes at 1e-4 on every tap."""
+    rust_module_or_skip()
+    s = TrainSettings(size=SIZE)
+    for sched in (s.stage0, s.stage1, s.stage2):
+        sched.steps, sched.batch_size, sched.warmup = 2, 2, 1
+    trainer = Trainer(setup["data"], setup["emb"], tmp_path / "work", s)
+    trainer.run_all()
+    bundle = tmp_path / "bundle"
+    trainer.export(bundle)
+    assert json.loads((bundle / "config.json").read_text())["type"] == "internvla_a1_5"
+    assert (tmp_path / "work" / "losses.png").is_file() and (tmp_path / "work" / "losses.csv").is_file()
+    sample = setup["data"][0]
+    args = ["--bundle", str(bundle), "--task", sample["task"], "--seed", "3", "--json", str(tmp_path / "r.json"),
+            "--state", ",".join(repr(float(x)) for x in sample["state"])]
+    for cam, img in sample["images"].items():
+        Image.fromarray(img).save(tmp_path / f"{cam}.png")
+        args += ["--image", f"{cam}={tmp_path / f'{cam}.png'}"]
+    result = subprocess.run([sys.executable, "-m", "internvla_training", "validate", *args], capture_output=True,
+                            text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    report = json.loads((tmp_path / "r.json").read_text())
+    worst = max(r["max_abs_diff"] for r in report["taps"] if not r["exact"])
+    assert worst <= 1e-4 and math.isfinite(worst)
