@@ -14,11 +14,11 @@ use internvla_runtime::{Bundle, Embodiment, Policy, PolicyOptions};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
-/// The default run until the trained demo policy lands: the fixture bundle on the fixture
-/// episode (paths relative to the repository).
-const DEMO_BUNDLE: &str = "tests/fixtures/policy/tiny_a15_f32";
-const DEMO_EPISODE: &str = "tests/fixtures/episodes/panda_tiny/episode.mcap";
-const DEMO_EMBODIMENT: &str = "tests/fixtures/episodes/panda_tiny/embodiment.toml";
+/// The default run: the trained demo policy (`python -m internvla_training demo`) on its first
+/// held-out demo episode (paths relative to the repository).
+const DEMO_BUNDLE: &str = "examples/demo";
+const DEMO_EPISODE: &str = "examples/demo/episodes/heldout_00000.mcap";
+const DEMO_EMBODIMENT: &str = "examples/demo/embodiment.toml";
 
 /// Arguments of `infer`.
 #[derive(clap::Args)]

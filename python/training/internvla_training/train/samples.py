@@ -111,6 +111,10 @@ class Batcher:
         self.pixel_cache: dict = {}
         self.cache_limit = 20_000
 
+    def _draw(self, generator: torch.Generator | None) -> float:
+        """U(0, 1) from the step's generator when given (exact resumes), else the batcher's own."""
+        return float(torch.rand(1, generator=generator)) if generator is not None else float(self.rng.random())
+
     def normalized_actions(self, sample: dict) -> np.ndarray:
         """[50, A] raw → [50, A] in model units: minus the state on delta dims, then mean/std."""
         emb = self.policy.embodiment
@@ -147,8 +151,7 @@ class Batcher:
             raise BadSample(f"{where(sample)}: FAST id {bad[0]} outside the {prompt.NUM_ACTION_TOKENS} action tokens")
         action_text = "".join(prompt.action_token(k) for k in fast_ids)
         subtask = sample.get("subtask")
-        draw = float(torch.rand(1, generator=generator)) if generator is not None else self.rng.random()
-        use_sub = bool(subtask) and draw < self.subtask_prob
+        use_sub = bool(subtask) and self._draw(generator) < self.subtask_prob
         output = "<SubTask, Action>" if use_sub else "<Action>"
         assistant = f"{subtask}; {action_text}" if use_sub else action_text
         user = prompt.user_text(sample["task"], normalized, emb.control_mode, output=output, max_state_dim=max_dim)
