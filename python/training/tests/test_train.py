@@ -180,7 +180,8 @@ def test_bad_samples(setup, tmp_path):
     emb, data = setup["emb"], setup["data"]
     nan = dict(data[0], actions=data[0]["actions"].copy(), episode="ep7", frame=4)
     nan["actions"][3, 1] = np.nan
-    with pytest.raises(BadSample, match=r"episode ep7 frame 4: actions has non-finite values \(first at step 3, dim 1\)"):
+    with pytest.raises(BadSample,
+                       match=r"episode ep7 frame 4: actions has non-finite values \(first at step 3, dim 1\)"):
         check_robot_sample(nan, emb.cameras, 3, 3, 50)
     wide = dict(data[0], actions=np.zeros((50, 4), np.float32), episode="ep8")
     with pytest.raises(BadSample, match=r"episode ep8 frame 0: actions has shape \[50, 4\], expected \[50, 3\]"):

@@ -56,7 +56,13 @@ class ModelSize:
                     linear_conv_kernel_dim=4, rms_norm_eps=1e-6, tie_word_embeddings=True,
                     max_position_embeddings=4096,
                     rope_parameters=dict(rope_type="default", rope_theta=10_000.0, partial_rotary_factor=0.5,
-                                         mrope_section=[4, 2, 2], mrope_interleaved=True))
+                                         mrope_section=self.mrope_section(), mrope_interleaved=True))
+
+    def mrope_section(self) -> list[int]:
+        """(t, h, w) frequency counts that sum to the rotary half-width head_dim · 0.5 / 2, as the Rust
+        loader requires: [4, 2, 2] for head_dim 32, [2, 1, 1] for 16."""
+        half = self.head_dim // 4
+        return [half - 2 * (half // 4), half // 4, half // 4]
 
     def vision_config(self) -> dict:
         side = 224 // self.patch  # position table sized for the largest (224²) view

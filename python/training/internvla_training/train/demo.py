@@ -31,9 +31,10 @@ from .trainer import Trainer, TrainSettings
 DEMO_HELDOUT_EPISODES = 2
 
 
-def demo_embodiment(toml_text: str) -> a15.Embodiment:
-    """The bundle's embodiment: the simulator's (two cameras, absolute joint targets, clip to stats),
-    with identity reorder into the model's slots."""
+def demo_embodiment(toml_text: str, delta: bool = True) -> a15.Embodiment:
+    """The bundle's embodiment: the simulator's (two cameras, joint targets, clip to stats), identity
+    reorder into the model's slots; with `delta` the policy predicts the targets relative to the
+    state (the runtime adds the state back), so a chunk starts where the arm is."""
     import tomllib
     d = tomllib.loads(toml_text)
     dim = int(d["state"]["dim"])
@@ -42,7 +43,8 @@ def demo_embodiment(toml_text: str) -> a15.Embodiment:
                           state_features=list(d["state"]["features"]), state_reorder=list(range(dim)),
                           action_features=list(d["action"]["features"]),
                           action_reorder=list(range(int(d["action"]["dim"]))),
-                          action_delta=[bool(x) for x in d["action"].get("delta", [False] * dim)],
+                          action_delta=[True] * dim if delta else [bool(x) for x in d["action"].get(
+                              "delta", [False] * dim)],
                           action_gripper=[], clip_to_stats=bool(d["action"].get("clip_to_stats", False)))
 
 
@@ -60,6 +62,8 @@ def parse(argv):
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--bf16", action="store_true")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--absolute-actions", action="store_true",
+                   help="predict absolute joint targets (default: relative to the state, delta = true)")
     return p.parse_args(argv)
 
 
@@ -86,7 +90,7 @@ def main(argv=None) -> int:
     for sched, steps in ((s.stage0, args.stage0_steps), (s.stage1, args.stage1_steps), (s.stage2, args.stage2_steps)):
         sched.steps, sched.batch_size, sched.bf16 = steps, args.batch, args.bf16
     s.stage1.lr = s.stage2.lr = args.lr
-    trainer = Trainer(dataset, demo_embodiment(toml_text), work, s, vqa=vqa)
+    trainer = Trainer(dataset, demo_embodiment(toml_text, delta=not args.absolute_actions), work, s, vqa=vqa)
     times = trainer.run_all()
     mcap = toml_text[toml_text.index("[mcap]"):]
     trainer.export(args.out, mcap)
@@ -100,7 +104,8 @@ def main(argv=None) -> int:
     report = {"seed": args.seed, "train_episodes": args.train_episodes, "train_samples": len(dataset),
               "dataset": dataset.report(), "vqa_samples": len(vqa), "batch": args.batch, "threads": args.threads,
               "steps": {"stage0": args.stage0_steps, "stage1": args.stage1_steps, "stage2": args.stage2_steps},
-              "lr": args.lr, "bf16": args.bf16, "skipped": dict(trainer.skips.counts),
+              "lr": args.lr, "bf16": args.bf16, "delta_actions": not args.absolute_actions,
+              "skipped": dict(trainer.skips.counts),
               "seconds": {"episodes": round(t_episodes, 1), **{k: round(v, 1) for k, v in times.items()},
                           "total": round(time.perf_counter() - clock, 1)}}
     (args.out / "training" / "report.json").write_text(json.dumps(report, indent=2) + "\n")

@@ -101,7 +101,8 @@ def run(name: str, stage: int, params: list[torch.nn.Parameter], modules: dict[s
             losses = loss_fn(step, gen)
         total = losses["total"]
         if not torch.isfinite(total):
-            raise FloatingPointError(f"{name} step {step}: loss is {float(total)} ({ {k: float(v) for k, v in losses.items()} })")
+            terms = {k: float(v) for k, v in losses.items()}
+            raise FloatingPointError(f"{name} step {step}: the loss is not finite ({terms})")
         opt.zero_grad(set_to_none=True)
         total.backward()
         torch.nn.utils.clip_grad_norm_(params, schedule.clip)
