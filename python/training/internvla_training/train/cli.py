@@ -50,7 +50,12 @@ def load_dataset(args):
     text = args.embodiment.read_text()
     dataset = EpisodeDataset.from_mcap([str(p) for p in args.episodes], str(args.embodiment))
     mcap = text[text.index("[mcap]"):] if "[mcap]" in text else None
-    return dataset, a15.Embodiment.from_toml(text), mcap
+    if "reorder" in text:
+        embodiment = a15.Embodiment.from_toml(text)
+    else:  # the `dim = N` form (identity reorder), as sim-episodes writes it
+        from .demo import demo_embodiment
+        embodiment = demo_embodiment(text, delta=False)
+    return dataset, embodiment, mcap
 
 
 def main(argv=None) -> int:
