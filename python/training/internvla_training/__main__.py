@@ -6,6 +6,8 @@
     python -m internvla_training eval --bundle DIR --episodes PATH … --out DIR [--ray local|ADDRESS] [ARGS …]
     python -m internvla_training sim-episodes --out DIR --episodes N --seed S [--split train|heldout]
     python -m internvla_training closed-loop --bundle DIR --trials 50 --seed 0 --json [--strip OUT.png]
+    python -m internvla_training train --out BUNDLE (--episodes EP.mcap … --embodiment FILE | --synthetic N) [ARGS …]
+    python -m internvla_training demo --out DIR [--seed S]
 
 `fixtures NAME` runs one generator of tests/fixtures/ with its own options (`fixtures NAME --help`);
 `fixtures all` runs the four in dependency order with their defaults. `validate` runs the Rust module
@@ -14,7 +16,9 @@
 replays many episodes (`internvla.replay`), in this process or on Ray actors, into per-episode outputs
 and a summary.json (`eval --help`); its exit status is non-zero when an episode failed. `sim-episodes`
 writes expert episodes of the planar-arm reaching task (internvla_training.sim) as ROS 2 MCAP with their
-embodiment.toml; `closed-loop` drives that simulator with a bundle's Rust policy and reports success.
+embodiment.toml; `closed-loop` drives that simulator with a bundle's Rust policy and reports success. `train` runs stage 0 (the
+video generator), stage 1 (CE) and stage 2 (CE + video + flow matching) and exports a bundle in the
+official layout (`train --help`); `demo` makes the demo bundle from scratch (`demo --help`).
 """
 
 from __future__ import annotations
@@ -51,7 +55,19 @@ def main(argv: list[str] | None = None) -> None:
                         description="Options after `sim-episodes` go to it (`sim-episodes --help`).")
     commands.add_parser("closed-loop", add_help=False, help="a bundle's Rust policy driving the planar-arm simulator",
                         description="Options after `closed-loop` go to it (`closed-loop --help`).")
+    commands.add_parser("train", add_help=False, help="train a policy and export its bundle",
+                        description="Options after `train` go to it (`train --help`).")
+    commands.add_parser("demo", add_help=False, help="episodes → FAST → stats → stages 0-2 → the demo bundle",
+                        description="Options after `demo` go to it (`demo --help`).")
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["train"]:
+        from .train.cli import main as train_main
+
+        raise SystemExit(train_main(argv[1:]))
+    if argv[:1] == ["demo"]:
+        from .train.demo import main as demo_main
+
+        raise SystemExit(demo_main(argv[1:]))
     if argv[:1] == ["sim-episodes"]:
         from .sim.episodes import main as sim_episodes_main
 
