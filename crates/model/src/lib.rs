@@ -8,6 +8,7 @@
 
 pub mod backend;
 pub mod config;
+pub mod cpu_kernels;
 mod device;
 mod dtype;
 pub mod error;

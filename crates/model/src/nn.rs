@@ -2,7 +2,7 @@
 //! `LayerNorm`. Each loads from a [`WeightHandle`] positioned at its module, so the names are the
 //! checkpoint's.
 
-use crate::weights::WeightHandle;
+use crate::weights::{WeightDTypePolicy, WeightHandle};
 use crate::{Result, Tensor};
 
 /// y = x Wᵀ (+ b), W stored [out, in] as torch does.
@@ -24,9 +24,11 @@ impl Linear {
         in_features: usize,
         with_bias: bool,
     ) -> Result<Self> {
-        let weight = w
-            .get("weight", &[out_features, in_features])?
-            .prepare_linear_weight()?;
+        let weight = w.get("weight", &[out_features, in_features])?;
+        let weight = match w.dtype_policy() {
+            WeightDTypePolicy::Bf16Fast => weight.prepare_linear_weight_bf16()?,
+            _ => weight.prepare_linear_weight()?,
+        };
         let bias = if with_bias {
             Some(w.get_f32("bias", &[out_features])?)
         } else {

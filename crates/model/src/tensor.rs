@@ -219,6 +219,23 @@ impl Tensor {
         })
     }
 
+    /// [`Tensor::prepare_linear_weight`] for the bf16 fast mode: where the backend computes
+    /// this weight's products in bf16 (on the CPU: AMX-BF16, AVX-512-BF16 or a portable kernel,
+    /// x rounded to bf16 per product, f32 accumulation), the weight in that form, stored bf16;
+    /// elsewhere what `prepare_linear_weight` gives.
+    pub fn prepare_linear_weight_bf16(&self) -> Result<Tensor> {
+        let (n, k) = self.linear_weight_dims("prepare_linear_weight_bf16")?;
+        match self.storage.prepare_linear_weight_bf16(n, k)? {
+            Some(prepared) => Ok(self.same_shape(prepared)),
+            None => self.prepare_linear_weight(),
+        }
+    }
+
+    /// Whether products through this Linear weight compute in bf16 (the fast mode's packing).
+    pub fn computes_in_bf16(&self) -> bool {
+        self.storage.computes_in_bf16()
+    }
+
     /// A hook for tests and benchmarks of the CPU backend's packed GEMM: this Linear weight
     /// [N, K] (f32 or bf16) in the packed panel layout whatever its shape (model code calls
     /// [`Tensor::prepare_linear_weight`]). `linear`, `matmul_t` with the weight shared,

@@ -164,6 +164,12 @@ pub(crate) trait BackendStorage: Sized {
     fn prepare_linear_weight(&self, _n: usize, _k: usize) -> Result<Option<Self>> {
         Ok(None)
     }
+    /// The fast mode's linear-weight hook: this [n, k] weight prepared for bf16 compute (x
+    /// rounded to bf16 per product, products accumulated in f32), or `None` where the backend
+    /// has no bf16 compute for it (the default; the caller then uses `prepare_linear_weight`).
+    fn prepare_linear_weight_bf16(&self, _n: usize, _k: usize) -> Result<Option<Self>> {
+        Ok(None)
+    }
     fn matmul(&self, _rhs: &Self, _dims: MatmulDims) -> Result<Self> {
         Err(self.unsupported("matmul"))
     }

@@ -192,6 +192,15 @@ impl Storage {
         }
     }
 
+    /// The backend's bf16-compute linear-weight hook
+    /// ([`BackendStorage::prepare_linear_weight_bf16`]); `None` where it has none.
+    pub(crate) fn prepare_linear_weight_bf16(&self, n: usize, k: usize) -> Result<Option<Storage>> {
+        match self {
+            Storage::Cpu(s) => Ok(s.prepare_linear_weight_bf16(n, k)?.map(Storage::Cpu)),
+            Storage::Absent(_) => Ok(None),
+        }
+    }
+
     /// The CPU backend's packed panels of this [n, k] weight, whatever the shape (a hook for
     /// tests and benchmarks of the packed kernel; model code uses the linear-weight hook).
     pub(crate) fn pack_for_cpu_linear(&self, n: usize, k: usize) -> Result<Storage> {
@@ -200,6 +209,11 @@ impl Storage {
             // Another backend answers Error::Unsupported here.
             Storage::Absent(a) => Err(a.error("pack_for_cpu_linear")),
         }
+    }
+
+    /// Whether this is a weight packed for bf16 compute.
+    pub(crate) fn computes_in_bf16(&self) -> bool {
+        matches!(self, Storage::Cpu(s) if s.computes_in_bf16())
     }
 
     /// Whether this is a weight in the CPU backend's packed panel layout.

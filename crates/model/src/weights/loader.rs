@@ -18,6 +18,20 @@ pub enum WeightDTypePolicy {
     F32,
     /// Matrices stored as bf16 stay bf16 (widened inside GEMM); vectors become f32.
     KeepBf16Matrices,
+    /// The fast mode: matrices stored bf16 (f32 ones rounded) and Linear products computed in
+    /// bf16 with f32 accumulation (AMX-BF16, AVX-512-BF16 or portable kernels); vectors, norms,
+    /// softmax, the delta-rule state and the sampler stay f32.
+    Bf16Fast,
+}
+
+impl WeightDTypePolicy {
+    /// Whether matrices are kept in bf16 when the checkpoint stores them so.
+    fn keeps_bf16_matrices(self) -> bool {
+        matches!(
+            self,
+            WeightDTypePolicy::KeepBf16Matrices | WeightDTypePolicy::Bf16Fast
+        )
+    }
 }
 
 #[derive(Default)]
@@ -144,6 +158,11 @@ impl<'a> WeightHandle<'a> {
         }
     }
 
+    /// How this loader keeps float weights.
+    pub fn dtype_policy(&self) -> WeightDTypePolicy {
+        self.loader.policy
+    }
+
     /// The device tensors are placed on.
     pub fn device(&self) -> Device {
         self.loader.device
@@ -154,8 +173,7 @@ impl<'a> WeightHandle<'a> {
     /// placeholder of the expected shape is returned so loading can continue (any op that reads
     /// it fails with [`Error::AbsentWeight`]).
     pub fn get(&self, name: &str, shape: &[usize]) -> Result<Tensor> {
-        let keep_bf16 =
-            self.loader.policy == WeightDTypePolicy::KeepBf16Matrices && shape.len() == 2;
+        let keep_bf16 = self.loader.policy.keeps_bf16_matrices() && shape.len() == 2;
         self.get_impl(&[name], shape, keep_bf16)
     }
 
@@ -167,8 +185,7 @@ impl<'a> WeightHandle<'a> {
     /// The first of several alternative names that exists (e.g. a tied embedding saved as
     /// `lm_head.weight` or `embed_tokens.weight`); recorded as missing under the first name.
     pub fn get_alias(&self, names: &[&str], shape: &[usize]) -> Result<Tensor> {
-        let keep_bf16 =
-            self.loader.policy == WeightDTypePolicy::KeepBf16Matrices && shape.len() == 2;
+        let keep_bf16 = self.loader.policy.keeps_bf16_matrices() && shape.len() == 2;
         self.get_impl(names, shape, keep_bf16)
     }
 

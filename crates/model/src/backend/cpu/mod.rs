@@ -7,7 +7,8 @@ mod elementwise;
 mod fastmath;
 mod gemm;
 mod norm;
-mod packed_gemm;
+pub(crate) mod packed_gemm;
+pub(crate) mod peak;
 mod rope;
 
 use crate::backend::{
@@ -42,6 +43,40 @@ impl CpuStorage {
                 found: other.dtype(),
             }),
         }
+    }
+
+    /// Whether this is a weight packed for bf16 compute.
+    pub(crate) fn computes_in_bf16(&self) -> bool {
+        matches!(self, CpuStorage::Packed(p) if p.computes_in_bf16())
+    }
+
+    /// This [n, k] weight rounded to bf16 (when f32) and packed for the bf16-compute kernels.
+    pub(crate) fn pack_for_bf16_linear(&self, n: usize, k: usize) -> Result<CpuStorage> {
+        let rounded;
+        let w: &[bf16] = match self {
+            CpuStorage::BF16(v) => v,
+            CpuStorage::F32(v) => {
+                rounded = v.iter().map(|&x| bf16::from_f32(x)).collect::<Vec<_>>();
+                &rounded
+            }
+            CpuStorage::Packed(p) => {
+                rounded = p.to_bf16_row_major().unwrap_or_else(|| {
+                    p.to_f32_row_major()
+                        .iter()
+                        .map(|&x| bf16::from_f32(x))
+                        .collect()
+                });
+                &rounded
+            }
+            CpuStorage::I64(_) => {
+                return Err(Error::DType {
+                    op: "pack_for_bf16_linear",
+                    expected: "f32 or bf16",
+                    found: DType::I64,
+                })
+            }
+        };
+        Ok(CpuStorage::Packed(PackedWeight::for_bf16_compute(w, n, k)?))
     }
 
     /// Whether this is a weight in the packed layout.
@@ -158,6 +193,15 @@ impl BackendStorage for CpuStorage {
             CpuStorage::F32(_) | CpuStorage::BF16(_) if packed_gemm::is_faster_than_faer(n, k) => {
                 self.pack_for_linear(n, k).map(Some)
             }
+            _ => Ok(None),
+        }
+    }
+
+    /// The fast mode packs every Linear weight, whatever its shape, for the bf16 kernels (a
+    /// narrow one pads N to a panel, but then every product of the mode computes alike).
+    fn prepare_linear_weight_bf16(&self, n: usize, k: usize) -> Result<Option<Self>> {
+        match self {
+            CpuStorage::F32(_) | CpuStorage::BF16(_) => self.pack_for_bf16_linear(n, k).map(Some),
             _ => Ok(None),
         }
     }

@@ -7,7 +7,8 @@ use std::arch::x86_64::*;
 /// Rows per micro-kernel call (the x packing height for this kernel).
 pub(super) const MR: usize = 6;
 
-/// c[rows, NR] = (load_c ? c : 0) + a · b, with a packed [kc][rows] and b a [kc][NR] panel slice,
+/// c[rows, NR] = (load_c ? c : 0) + (a · b), with a packed [kc][rows] and b a [kc][NR] panel slice
+/// (the block's product summed from zero, then added),
 /// pulling the `prefetch` lines into L2 on the way.
 ///
 /// # Safety
@@ -53,13 +54,8 @@ unsafe fn tile_rows<const ROWS: usize>(
     load_c: bool,
     prefetch: Prefetch,
 ) {
+    // Blocked accumulation, as in the AVX-512 kernel: the block's sum, then c + sum.
     let mut acc = [[_mm256_setzero_ps(); 2]; ROWS];
-    if load_c {
-        for (i, row) in acc.iter_mut().enumerate() {
-            row[0] = _mm256_loadu_ps(c.add(i * ldc));
-            row[1] = _mm256_loadu_ps(c.add(i * ldc + 8));
-        }
-    }
     let (mut a, mut b) = (a, b);
     let (mut line, mut lines_left) = (prefetch.start, prefetch.lines);
     for p in 0..kc {
@@ -81,7 +77,14 @@ unsafe fn tile_rows<const ROWS: usize>(
         b = b.add(NR);
     }
     for (i, row) in acc.iter().enumerate() {
-        _mm256_storeu_ps(c.add(i * ldc), row[0]);
-        _mm256_storeu_ps(c.add(i * ldc + 8), row[1]);
+        for (h, v) in row.iter().enumerate() {
+            let dst = c.add(i * ldc + 8 * h);
+            let v = if load_c {
+                _mm256_add_ps(_mm256_loadu_ps(dst), *v)
+            } else {
+                *v
+            };
+            _mm256_storeu_ps(dst, v);
+        }
     }
 }

@@ -11,7 +11,8 @@ use std::arch::x86_64::*;
 pub(super) const MR: usize = 8;
 const NV: usize = NR / 16;
 
-/// c[rows, NR] = (load_c ? c : 0) + a · b, with a packed [kc][rows] and b a [kc][NR] panel slice,
+/// c[rows, NR] = (load_c ? c : 0) + (a · b), with a packed [kc][rows] and b a [kc][NR] panel slice
+/// (the block's product summed from zero, then added),
 /// pulling the `prefetch` lines into L2 on the way.
 ///
 /// # Safety
@@ -54,14 +55,9 @@ unsafe fn tile_rows<const ROWS: usize>(
     load_c: bool,
     prefetch: Prefetch,
 ) {
+    // This K block's sum starts from zero and is added to c at the end (blocked accumulation:
+    // rounding grows with KC plus the block count, not with K).
     let mut acc = [[_mm512_setzero_ps(); NV]; ROWS];
-    if load_c {
-        for (i, row) in acc.iter_mut().enumerate() {
-            for (j, v) in row.iter_mut().enumerate() {
-                *v = _mm512_loadu_ps(c.add(i * ldc + 16 * j));
-            }
-        }
-    }
     let (mut a, mut b) = (a, b);
     // acc += x[:, k] ⊗ w[k, :] for the next k.
     macro_rules! step {
@@ -98,7 +94,13 @@ unsafe fn tile_rows<const ROWS: usize>(
     }
     for (i, row) in acc.iter().enumerate() {
         for (j, v) in row.iter().enumerate() {
-            _mm512_storeu_ps(c.add(i * ldc + 16 * j), *v);
+            let dst = c.add(i * ldc + 16 * j);
+            let v = if load_c {
+                _mm512_add_ps(_mm512_loadu_ps(dst), *v)
+            } else {
+                *v
+            };
+            _mm512_storeu_ps(dst, v);
         }
     }
 }

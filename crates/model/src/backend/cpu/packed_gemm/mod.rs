@@ -17,14 +17,20 @@
 //! ```
 //! A task's output block [rows, panels·48] is sized to stay in L2 while the K blocks revisit it.
 //!
+//! **Accumulation** is blocked: each K block's products are summed from zero (one FMA per k,
+//! k ascending) and the block's sum is then added to `out`, so rounding grows with KC plus the
+//! number of blocks instead of with K (at K = 6144 a single running sum drifted twice as far from
+//! float64 as MKL; see `tests/real_width.rs`).
+//!
 //! **Determinism.** Every output element is summed in one fixed order (from 0, or from `out`
-//! when accumulating; k ascending; one FMA per k) whatever the task split, row block or kernel,
-//! so results are bit-identical for any thread count and across the three kernels.
+//! when accumulating; K blocks ascending) whatever the task split, row block or kernel, so
+//! results are bit-identical for any thread count and across the three kernels.
 
 #[cfg(target_arch = "x86_64")]
 mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
+pub(crate) mod bf16_compute;
 mod scalar;
 
 use crate::{DType, Error, Result};
@@ -52,6 +58,9 @@ const MR_MAX: usize = 8;
 const _: () = assert!(avx512::MR <= MR_MAX && avx2::MR <= MR_MAX);
 const _: () = assert!(scalar::MR <= MR_MAX && NR.is_multiple_of(16));
 
+/// The environment variable that forces the f32 kernel.
+pub(crate) const F32_KERNEL_ENV: &str = "INTERNVLA_F32_KERNEL";
+
 /// Which micro-kernel computes the tiles.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Kernel {
@@ -70,6 +79,40 @@ impl Kernel {
             .into_iter()
             .find(|k| k.is_available())
             .unwrap_or(Kernel::Scalar)
+    }
+
+    /// The kernel f32 products use: `INTERNVLA_F32_KERNEL` (`avx512`, `avx2`, `scalar`) when
+    /// set, else [`Kernel::detect`]. A name this CPU cannot run is an error at the first product.
+    pub(crate) fn selected() -> Result<Kernel> {
+        static CHOICE: std::sync::OnceLock<std::result::Result<Kernel, String>> =
+            std::sync::OnceLock::new();
+        CHOICE
+            .get_or_init(|| match std::env::var(F32_KERNEL_ENV) {
+                Err(_) => Ok(Kernel::detect()),
+                Ok(name) => match Kernel::ALL.into_iter().find(|k| k.name() == name.trim()) {
+                    None => Err(format!(
+                        "{F32_KERNEL_ENV}={name:?}: expected one of avx512, avx2, scalar"
+                    )),
+                    Some(k) if k.is_available() => Ok(k),
+                    Some(_) => Err(format!(
+                        "{F32_KERNEL_ENV}={name}: this CPU lacks its instructions"
+                    )),
+                },
+            })
+            .clone()
+            .map_err(Error::Msg)
+    }
+
+    /// Every kernel, fastest first.
+    pub(crate) const ALL: [Kernel; 3] = [Kernel::Avx512, Kernel::Avx2, Kernel::Scalar];
+
+    /// The name `INTERNVLA_F32_KERNEL` takes.
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            Kernel::Avx512 => "avx512",
+            Kernel::Avx2 => "avx2",
+            Kernel::Scalar => "scalar",
+        }
     }
 
     /// Whether this CPU has the instructions the kernel needs.
@@ -188,7 +231,11 @@ impl AlignedF32 {
 #[derive(Clone)]
 enum Panels {
     F32(AlignedF32),
+    /// Stored bf16, widened to f32 per block: f32 compute.
     BF16(Vec<bf16>),
+    /// Stored bf16 in pairs for the bf16-compute kernels of the fast mode
+    /// ([`bf16_compute`]: x rounded to bf16, products accumulated in f32).
+    Bf16Compute(bf16_compute::PairPanels),
 }
 
 /// A torch Linear weight W [N, K] (f32 or bf16) in the panel layout of [`gemm_packed`]. It
@@ -277,6 +324,22 @@ impl PackedWeight {
         })
     }
 
+    /// Packs a row-major bf16 W [n, k] for the bf16-compute kernels (the fast mode): every
+    /// product through this weight rounds x to bf16 and accumulates in f32.
+    pub(crate) fn for_bf16_compute(w: &[bf16], n: usize, k: usize) -> Result<Self> {
+        Self::check_len(w.len(), n, k)?;
+        Ok(PackedWeight {
+            n,
+            k,
+            panels: Panels::Bf16Compute(bf16_compute::PairPanels::pack(w, n, k)),
+        })
+    }
+
+    /// Whether products through this weight compute in bf16.
+    pub(crate) fn computes_in_bf16(&self) -> bool {
+        matches!(self.panels, Panels::Bf16Compute(_))
+    }
+
     /// Output features N.
     pub(crate) fn n(&self) -> usize {
         self.n
@@ -291,7 +354,7 @@ impl PackedWeight {
     pub(crate) fn dtype(&self) -> DType {
         match self.panels {
             Panels::F32(_) => DType::F32,
-            Panels::BF16(_) => DType::BF16,
+            Panels::BF16(_) | Panels::Bf16Compute(_) => DType::BF16,
         }
     }
 
@@ -303,6 +366,11 @@ impl PackedWeight {
                 .into_iter()
                 .map(bf16::to_f32)
                 .collect(),
+            Panels::Bf16Compute(p) => p
+                .unpack(self.n, self.k)
+                .into_iter()
+                .map(bf16::to_f32)
+                .collect(),
         }
     }
 
@@ -311,6 +379,7 @@ impl PackedWeight {
         match &self.panels {
             Panels::F32(_) => None,
             Panels::BF16(v) => Some(unpack_panels(v, self.n, self.k)),
+            Panels::Bf16Compute(p) => Some(p.unpack(self.n, self.k)),
         }
     }
 
@@ -320,6 +389,7 @@ impl PackedWeight {
         match &self.panels {
             Panels::F32(buf) => std::mem::size_of_val(buf.as_slice()),
             Panels::BF16(v) => std::mem::size_of_val(v.as_slice()),
+            Panels::Bf16Compute(p) => p.size_in_bytes(),
         }
     }
 
@@ -335,6 +405,10 @@ impl PackedWeight {
                 .iter_mut()
                 .zip(v[base..].iter().step_by(NR))
                 .for_each(|(o, v)| *o = v.to_f32()),
+            Panels::Bf16Compute(p) => out
+                .iter_mut()
+                .enumerate()
+                .for_each(|(kk, o)| *o = p.get(row, kk).to_f32()),
         }
     }
 }
@@ -466,6 +540,8 @@ impl PackedWeight {
         match &self.panels {
             Panels::F32(buf) => (buf.as_slice()[offset..].as_ptr().cast(), kc * NR * 4),
             Panels::BF16(v) => (v[offset..].as_ptr().cast(), kc * NR * 2),
+            // The bf16-compute driver never asks (it has its own loop).
+            Panels::Bf16Compute(_) => (std::ptr::null(), 0),
         }
     }
 }
@@ -496,6 +572,9 @@ fn run_task(p: &Product<'_>, task: &Task) {
             Panels::BF16(v) => {
                 widen_bf16(&v[offset..][..kc * NR], widened.as_mut_slice());
                 &widened.as_slice()[..kc * NR]
+            }
+            Panels::Bf16Compute(_) => {
+                unreachable!("bf16-compute weights take gemm_packed's bf16 path")
             }
         };
         // The next block's lines, shared out over this block's row blocks.
@@ -552,10 +631,11 @@ pub(crate) fn gemm_packed(
     out: &mut [f32],
     accumulate: bool,
 ) -> Result<()> {
-    gemm_packed_with(Kernel::detect(), x, m, w, out, accumulate)
+    gemm_packed_with(Kernel::selected()?, x, m, w, out, accumulate)
 }
 
-/// [`gemm_packed`] on a chosen kernel (tests compare the kernels with each other).
+/// [`gemm_packed`] on a chosen f32 kernel (tests compare the kernels with each other); a weight
+/// packed for bf16 compute takes the selected bf16 kernel instead.
 pub(crate) fn gemm_packed_with(
     kernel: Kernel,
     x: &[f32],
@@ -571,6 +651,11 @@ pub(crate) fn gemm_packed_with(
             x.len(),
             out.len()
         )));
+    }
+    if let Panels::Bf16Compute(p) = &w.panels {
+        // The fast mode's weights choose their own kernel family (the f32 `kernel` does not apply).
+        let kernel = bf16_compute::Bf16Kernel::selected()?;
+        return bf16_compute::gemm(kernel, x, m, p, n, k, out, accumulate);
     }
     if !kernel.is_available() {
         return Err(Error::Msg(format!(

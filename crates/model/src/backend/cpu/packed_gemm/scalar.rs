@@ -7,7 +7,7 @@ use super::NR;
 /// Rows per micro-kernel call (the x packing height for this kernel).
 pub(super) const MR: usize = 4;
 
-/// c[rows, NR] = (load_c ? c : 0) + a · b, with a packed [kc][rows] and b a [kc][NR] panel slice.
+/// c[rows, NR] = (load_c ? c : 0) + (a · b), with a packed [kc][rows] and b a [kc][NR] panel slice.
 ///
 /// # Safety
 /// `c` addresses `rows` rows of `NR` writable floats `ldc` apart that nothing else accesses
@@ -22,18 +22,20 @@ pub(super) unsafe fn tile(
     load_c: bool,
 ) {
     for i in 0..rows {
+        // The block's sum from zero, then added to c (blocked accumulation).
         let mut acc = [0.0f32; NR];
         // SAFETY: the caller hands over these NR floats of row i exclusively.
         let c_row = unsafe { std::slice::from_raw_parts_mut(c.add(i * ldc), NR) };
-        if load_c {
-            acc.copy_from_slice(c_row);
-        }
         for p in 0..kc {
             let x = a[p * rows + i];
             for (acc, w) in acc.iter_mut().zip(&b[p * NR..][..NR]) {
                 *acc = x.mul_add(*w, *acc);
             }
         }
-        c_row.copy_from_slice(&acc);
+        if load_c {
+            c_row.iter_mut().zip(&acc).for_each(|(c, a)| *c += a);
+        } else {
+            c_row.copy_from_slice(&acc);
+        }
     }
 }
