@@ -159,8 +159,9 @@ impl Policy {
 #[pymethods]
 impl Policy {
     /// Loads a policy bundle (config.json, model.safetensors, stats.json, VLM assets in `vlm/` or
-    /// `vlm=`, embodiment.toml or `embodiment=`). precision: "f32" or "bf16" (bf16-stored
-    /// matrices, f32 compute); schedule: "accumulated" or "exact"; foresight: "cached" or
+    /// `vlm=`, embodiment.toml or `embodiment=`). precision: "f32", "bf16" (bf16-stored
+    /// matrices, f32 compute) or "bf16-fast" (bf16 weights and Linear products, f32
+    /// accumulation; AMX-BF16 / AVX-512-BF16 where the CPU has them); schedule: "accumulated" or "exact"; foresight: "cached" or
     /// "recompute"; device: "cpu" or "wgpu".
     #[staticmethod]
     #[pyo3(signature = (bundle, *, vlm=None, embodiment=None, precision="f32", schedule="accumulated", foresight="cached", device="cpu"))]
@@ -175,8 +176,11 @@ impl Policy {
         foresight: &str,
         device: &str,
     ) -> PyResult<Policy> {
-        let dtype = [WeightDTypePolicy::F32, WeightDTypePolicy::KeepBf16Matrices]
-            [option("precision", precision, &["f32", "bf16"])?];
+        let dtype = [
+            WeightDTypePolicy::F32,
+            WeightDTypePolicy::KeepBf16Matrices,
+            WeightDTypePolicy::Bf16Fast,
+        ][option("precision", precision, &["f32", "bf16", "bf16-fast"])?];
         let schedule = [TimeSchedule::Accumulated, TimeSchedule::Exact]
             [option("schedule", schedule, &["accumulated", "exact"])?];
         let foresight = [ForesightMode::Cached, ForesightMode::Recompute]

@@ -1,21 +1,35 @@
 //! One full A1.5 control step at the real InternVLA-A1.5-2B shapes on CPU, with seeded random
 //! weights drawn on the fly (nothing downloaded): two 224×224 views, a 14-dim aloha state, 10
-//! Euler steps. Prints per-stage times (best of N), peak memory, and the PyTorch-eager baseline
-//! of the same step measured in the same run (`python/training/bench_policy_baseline.py`, run
-//! first so the two models are never in memory together).
+//! Euler steps, in both of our CPU precisions (f32 parity and bf16-fast), against PyTorch eager
+//! f32 and bf16 (`python/training/bench_policy_baseline.py`), all in one run. Prints per-stage
+//! times (best of N), peak RSS, achieved GFLOP/s and the fraction of the peak measured here, and
+//! a small-preset check that both sides compute the same result (the tiny policy bundles against
+//! their PyTorch goldens, f32 and bf16-fast).
 //!
-//! `cargo bench -p internvla-runtime --bench control_step [-- --repeats N --no-baseline]`
+//! Each side runs in its own process, one after another (never two models in memory; peak RSS
+//! per mode): PyTorch as a Python subprocess, each of our modes as this binary re-run with
+//! `--child MODE`.
+//!
+//! `cargo bench -p internvla-runtime --bench control_step [-- --repeats N --no-baseline
+//!  --json FILE --modes bf16-fast,f32]`
 
 use internvla_model::config::Qwen35Config;
+use internvla_model::cpu_kernels::{self, Peak};
 use internvla_model::policy::{
     A15Config, A15Options, A15Policy, PolicyWeights, PreprocessorConfig, RgbImage, VlmAssets,
+    WeightDTypePolicy,
 };
 use internvla_runtime::{
     Embodiment, Noise, Observation, Policy, PolicyOptions, StateActionMap, Stats,
 };
+use serde_json::{json, Value};
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+#[path = "control_step/parts.rs"]
+mod parts;
+use parts::{flops, preset_check, Args};
 
 /// The allocator the CLI runs with, so the numbers are the CLI's.
 #[global_allocator]
@@ -57,17 +71,18 @@ fn vlm_config_2b(tiny: &std::path::Path) -> Qwen35Config {
     Qwen35Config::from_json(&v.to_string(), "2B shapes").expect("2B config")
 }
 
-fn baseline(repeats: usize) -> Option<serde_json::Value> {
+/// The PyTorch-eager baseline at `dtype` ("float32" or "bfloat16"), as its JSON line.
+fn torch_baseline(repeats: usize, dtype: &str) -> Option<Value> {
     let py = std::env::var_os("INTERNVLA_PYTHON")
         .map(PathBuf::from)
         .or_else(|| {
             let v = root().join(".venv/bin/python");
             v.is_file().then_some(v)
         })?;
+    let threads = rayon::current_num_threads().to_string();
     eprintln!(
-        "baseline: {} python/training/bench_policy_baseline.py --repeats {repeats} --threads {}",
-        py.display(),
-        rayon::current_num_threads()
+        "baseline: {} python/training/bench_policy_baseline.py --repeats {repeats} --threads {threads} --dtype {dtype}",
+        py.display()
     );
     let out = std::process::Command::new(py)
         .arg(root().join("python/training/bench_policy_baseline.py"))
@@ -75,39 +90,43 @@ fn baseline(repeats: usize) -> Option<serde_json::Value> {
             "--repeats",
             &repeats.to_string(),
             "--threads",
-            &rayon::current_num_threads().to_string(),
+            &threads,
+            "--dtype",
+            dtype,
         ])
         .current_dir(root())
+        .stderr(std::process::Stdio::inherit())
         .output()
         .ok()?;
     if !out.status.success() {
-        eprintln!("baseline failed:\n{}", String::from_utf8_lossy(&out.stderr));
+        eprintln!("baseline {dtype} failed ({})", out.status);
         return None;
     }
-    let text = String::from_utf8_lossy(&out.stdout);
+    last_json_line(&String::from_utf8_lossy(&out.stdout))
+}
+
+fn last_json_line(text: &str) -> Option<Value> {
     text.lines()
         .rev()
         .find(|l| l.starts_with('{'))
         .and_then(|l| serde_json::from_str(l).ok())
 }
 
-fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let repeats = args
-        .iter()
-        .position(|a| a == "--repeats")
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(3usize);
-    let base = if args.iter().any(|a| a == "--no-baseline") {
-        None
-    } else {
-        baseline(repeats)
+/// `--child MODE`: builds our model in `mode`, runs 1 + `repeats` control steps, prints one JSON
+/// line (best stage times, peak RSS, prompt length, build time, the warm-up's actions).
+fn child(mode: &str, repeats: usize, inputs: Option<&Path>) {
+    let dtype = match mode {
+        "f32" => WeightDTypePolicy::F32,
+        "bf16-fast" => WeightDTypePolicy::Bf16Fast,
+        other => panic!("--child {other}: expected f32 or bf16-fast"),
     };
-
+    let base: Option<Value> = inputs.map(|p| {
+        serde_json::from_str(&std::fs::read_to_string(p).expect("inputs file"))
+            .expect("inputs json")
+    });
     let tiny = root().join("tests/fixtures/policy/tiny_a15_bf16");
     let vlm = vlm_config_2b(&tiny.join("vlm"));
-    let mut cfg_json: serde_json::Value =
+    let mut cfg_json: Value =
         serde_json::from_str(&std::fs::read_to_string(tiny.join("config.json")).expect("config"))
             .expect("json");
     cfg_json["action_expert_hidden_size"] = 1024.into();
@@ -119,13 +138,12 @@ fn main() {
     let assets = VlmAssets::with_config(tiny.join("vlm"), vlm)
         .expect("2B VLM assets")
         .with_preprocessor(PreprocessorConfig::qwen35());
-    let (model, _) = A15Policy::load(
-        cfg,
-        &assets,
-        &PolicyWeights::Random { seed: 2026 },
-        A15Options::default(),
-    )
-    .expect("model");
+    let options = A15Options {
+        dtype,
+        ..Default::default()
+    };
+    let (model, _) = A15Policy::load(cfg, &assets, &PolicyWeights::Random { seed: 2026 }, options)
+        .expect("model");
     let build_s = t0.elapsed().as_secs_f64();
     let emb = Embodiment::from_path(&tiny.join("embodiment.toml")).expect("embodiment");
     // With a baseline, its stats and state: the same state bins, so the same prompt on both sides.
@@ -167,6 +185,7 @@ fn main() {
     };
     let prompt_len = policy.prepare(&obs).expect("prepare").ids.len();
     let mut best: BTreeMap<String, f64> = BTreeMap::new();
+    let mut warmup_actions = Vec::new();
     for run in 0..=repeats {
         let chunk = policy
             .infer_with(&obs, &Noise::Seed(0))
@@ -176,10 +195,11 @@ fn main() {
             "non-finite actions"
         );
         eprintln!(
-            "run {run}: total {:.0} ms",
+            "{mode} run {run}: total {:.0} ms",
             chunk.header.timings_ms["total"]
         );
         if run == 0 {
+            warmup_actions = chunk.actions_model.clone();
             continue; // warm-up
         }
         for (k, v) in chunk.header.timings_ms {
@@ -189,41 +209,130 @@ fn main() {
     }
     let steps: f64 = (0..10).map(|k| best[&format!("step_{k}")]).sum();
     best.insert("steps_total".into(), steps);
+    let kernels = cpu_kernels::selected().expect("kernels");
+    println!(
+        "{}",
+        json!({"mode": mode, "stages_ms": best, "peak_rss_mb": peak_rss_mb(), "prompt_len": prompt_len,
+               "build_s": build_s, "kernel": if mode == "f32" { kernels.0 } else { kernels.1 },
+               "actions_model_max_abs": warmup_actions.iter().fold(0.0f32, |m, v| m.max(v.abs()))})
+    );
+}
 
-    println!("\nInternVLA-A1.5-2B shapes, one control step on CPU, f32, {} threads, 2 views 224×224, prompt {prompt_len} tokens", rayon::current_num_threads());
-    println!(
-        "weights: seeded random, built in {build_s:.1} s; peak RSS {:.0} MB",
-        peak_rss_mb()
-    );
-    println!("Rust: best of {repeats} after 1 warm-up; baseline: PyTorch eager (official standard path: foresight recomputed each step), same run");
-    let base_stages = base
-        .as_ref()
-        .and_then(|b| b.get("stages_ms"))
-        .cloned()
-        .unwrap_or_default();
-    if let Some(b) = &base {
-        println!(
-            "baseline: best of {} runs, prompt {} tokens, peak RSS {} MB, torch {}",
-            b["repeats"], b["prompt_len"], b["peak_rss_mb"], b["torch"]
-        );
+/// Runs `--child mode` as a fresh process of this binary and returns its JSON line.
+fn ours(mode: &str, repeats: usize, inputs: Option<&Path>) -> Option<Value> {
+    let exe = std::env::current_exe().ok()?;
+    let mut cmd = std::process::Command::new(exe);
+    cmd.args(["--child", mode, "--repeats", &repeats.to_string()]);
+    if let Some(p) = inputs {
+        cmd.arg("--inputs").arg(p);
     }
-    println!(
-        "{:<12} {:>10} {:>12} {:>9}",
-        "stage", "rust ms", "pytorch ms", "speed-up"
-    );
-    let mut order: Vec<String> = vec![
-        "preprocess".into(),
-        "vision".into(),
-        "prefix".into(),
-        "foresight".into(),
-    ];
-    order.extend((0..10).map(|k| format!("step_{k}")));
-    order.extend(["steps_total".into(), "post".into(), "total".into()]);
-    for stage in order {
-        let r = best.get(&stage).copied().unwrap_or(f64::NAN);
-        match base_stages.get(&stage).and_then(|v| v.as_f64()) {
-            Some(p) => println!("{stage:<12} {r:>10.1} {p:>12.1} {:>8.2}x", p / r),
-            None => println!("{stage:<12} {r:>10.1} {:>12}", "-"),
+    let out = cmd.stderr(std::process::Stdio::inherit()).output().ok()?;
+    if !out.status.success() {
+        eprintln!("our {mode} run failed ({})", out.status);
+        return None;
+    }
+    last_json_line(&String::from_utf8_lossy(&out.stdout))
+}
+
+fn main() {
+    let args = Args::parse();
+    if let Some(mode) = &args.child {
+        child(mode, args.repeats, args.inputs.as_deref());
+        return;
+    }
+    let threads = rayon::current_num_threads();
+    let scratch =
+        std::env::temp_dir().join(format!("internvla-control-step-{}", std::process::id()));
+    std::fs::create_dir_all(&scratch).expect("scratch dir");
+    let (torch_f32, torch_bf16) = if args.no_baseline {
+        (None, None)
+    } else {
+        (
+            torch_baseline(args.repeats, "float32"),
+            torch_baseline(args.repeats, "bfloat16"),
+        )
+    };
+    let inputs = torch_f32.as_ref().map(|b| {
+        let p = scratch.join("inputs.json");
+        std::fs::write(&p, b.to_string()).expect("inputs file");
+        p
+    });
+    let mut runs: BTreeMap<String, Value> = BTreeMap::new();
+    for mode in &args.modes {
+        if let Some(v) = ours(mode, args.repeats, inputs.as_deref()) {
+            runs.insert(mode.clone(), v);
         }
+    }
+    let peak = |kind, t| cpu_kernels::peak_gflops(kind, t, 400).unwrap_or(f64::NAN);
+    let (f32_peak, f32_peak1) = (peak(Peak::F32Avx512, threads), peak(Peak::F32Avx512, 1));
+    let bf16_peak = cpu_kernels::peak_gflops(Peak::Bf16Amx, threads, 400)
+        .or_else(|| cpu_kernels::peak_gflops(Peak::Bf16Avx512, threads, 400))
+        .unwrap_or(f64::NAN);
+    let check = preset_check();
+    let _ = std::fs::remove_dir_all(&scratch);
+
+    let prompt_len = runs
+        .values()
+        .find_map(|r| r["prompt_len"].as_u64())
+        .unwrap_or(0) as usize;
+    let work = flops(prompt_len);
+    println!("\nInternVLA-A1.5-2B shapes, one control step on CPU, {threads} threads, 2 views 224×224, prompt {prompt_len} tokens");
+    println!("weights: seeded random. Every number: best of {} runs after 1 warm-up, each side in its own process, same run (the machine is shared: noisy)", args.repeats);
+    println!(
+        "measured peak here: f32 AVX-512 FMA {f32_peak:.0} GFLOP/s ({threads} threads; {f32_peak1:.0} on 1), bf16 {bf16_peak:.0} GFLOP/s ({})",
+        if cpu_kernels::peak_gflops(Peak::Bf16Amx, 1, 1).is_some() { "AMX tdpbf16ps" } else { "vdpbf16ps" }
+    );
+    println!("work model (linear + attention FLOPs): vision {:.0} GFLOP, prefix {:.0} GFLOP, expert step {:.0} GFLOP", work.vision / 1e9, work.prefix / 1e9, work.step / 1e9);
+    let columns: Vec<(&str, Option<&Value>, f64)> = vec![
+        ("ours f32", runs.get("f32"), f32_peak),
+        ("ours bf16-fast", runs.get("bf16-fast"), bf16_peak),
+        ("torch f32", torch_f32.as_ref(), f32_peak),
+        ("torch bf16", torch_bf16.as_ref(), bf16_peak),
+    ];
+    parts::print_table(&columns, &work);
+    for (name, run, _) in &columns {
+        if let Some(r) = run {
+            println!(
+                "{name:<15} peak RSS {:>7.0} MB{}",
+                r["peak_rss_mb"].as_f64().unwrap_or(f64::NAN),
+                r.get("kernel")
+                    .and_then(|k| k.as_str())
+                    .map(|k| format!(", GEMM kernel {k}"))
+                    .unwrap_or_default()
+            );
+        }
+    }
+    parts::print_ratios(&columns);
+    println!("small-preset check (tiny policy bundles, our actions vs their PyTorch f32 goldens, max |Δ|):");
+    for line in &check {
+        println!("  {line}");
+    }
+    if let Some(path) = &args.json {
+        let stage = |r: Option<&Value>, with_rss: bool| -> Value {
+            let s = |k: &str| r.and_then(|r| r["stages_ms"][k].as_f64());
+            let mut v = json!({"total_ms": s("total"), "vision_ms": s("vision"), "prefix_ms": s("prefix"),
+            "steps_ms": s("steps_total").or_else(|| {
+                (0..10).map(|k| s(&format!("step_{k}"))).sum::<Option<f64>>()
+            })});
+            if with_rss {
+                v["peak_rss_mb"] = r.and_then(|r| r["peak_rss_mb"].as_f64()).into();
+            }
+            v
+        };
+        let out = json!({
+            "threads": threads, "repeats": args.repeats, "prompt_len": prompt_len,
+            "peak_gflops": {"f32": f32_peak, "bf16": bf16_peak, "f32_one_thread": f32_peak1},
+            "ours": {"f32": stage(runs.get("f32"), true), "bf16_fast": stage(runs.get("bf16-fast"), true)},
+            "torch": {"f32": stage(torch_f32.as_ref(), true), "bf16": stage(torch_bf16.as_ref(), true)},
+            "check": check,
+        });
+        let tmp = path.with_extension("json.tmp");
+        std::fs::write(
+            &tmp,
+            serde_json::to_string_pretty(&out).expect("json") + "\n",
+        )
+        .expect("write json");
+        std::fs::rename(&tmp, path).expect("rename json");
+        eprintln!("wrote {}", path.display());
     }
 }

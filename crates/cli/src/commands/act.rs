@@ -27,6 +27,10 @@ pub enum PrecisionArg {
     F32,
     /// bf16-stored matrices, f32 compute.
     Bf16,
+    /// The fast mode: bf16 weights and bf16 Linear products (AMX-BF16 / AVX-512-BF16 where
+    /// the CPU has them) with f32 accumulation; norms, softmax, delta-rule state, sampler f32.
+    #[value(name = "bf16-fast")]
+    Bf16Fast,
 }
 
 /// Foresight reuse.
@@ -72,7 +76,7 @@ pub struct Args {
     /// t rounding.
     #[arg(long, value_enum, default_value = "accumulated")]
     pub schedule: ScheduleArg,
-    /// Weight storage.
+    /// Weight storage and compute precision.
     #[arg(long, value_enum, default_value = "f32")]
     pub precision: PrecisionArg,
     /// Foresight tokens once per observation or every step.
@@ -125,6 +129,7 @@ pub fn run(args: Args) -> Result<()> {
             dtype: match args.precision {
                 PrecisionArg::F32 => WeightDTypePolicy::F32,
                 PrecisionArg::Bf16 => WeightDTypePolicy::KeepBf16Matrices,
+                PrecisionArg::Bf16Fast => WeightDTypePolicy::Bf16Fast,
             },
             ..Default::default()
         },

@@ -21,6 +21,9 @@ pub enum WeightsArg {
     F32,
     /// bf16-stored matrices stay bf16 (f32 compute).
     Bf16,
+    /// The fast mode: bf16 weights and Linear products (AMX-BF16 / AVX-512-BF16), f32 sums.
+    #[value(name = "bf16-fast")]
+    Bf16Fast,
 }
 
 /// Arguments of `logits`.
@@ -98,6 +101,7 @@ pub fn run(args: Args) -> Result<()> {
         dtype: match args.weights {
             WeightsArg::F32 => WeightDTypePolicy::F32,
             WeightsArg::Bf16 => WeightDTypePolicy::KeepBf16Matrices,
+            WeightsArg::Bf16Fast => WeightDTypePolicy::Bf16Fast,
         },
         text: TextModelOptions {
             delta_rule: if args.recurrent {

@@ -32,7 +32,7 @@ class Policy:
         *,
         vlm: _Path | None = None,
         embodiment: _Path | None = None,
-        precision: Literal["f32", "bf16"] = "f32",
+        precision: Literal["f32", "bf16", "bf16-fast"] = "f32",
         schedule: Literal["accumulated", "exact"] = "accumulated",
         foresight: Literal["cached", "recompute"] = "cached",
         device: str = "cpu",

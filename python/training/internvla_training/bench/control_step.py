@@ -2,6 +2,7 @@
 benchmark (run in the same session, on the same machine).
 
     python -m internvla_training.bench.control_step [--threads 2] [--repeats 3] [--seed 0] [--check]
+        [--dtype float32|bfloat16]
     (crates/runtime/benches/control_step.rs runs it as python/training/bench_policy_baseline.py)
 
 The network is `a15.PolicyNet` at the real shapes (spec/official_model.md §1.2, §1.4, §2.2):
@@ -11,7 +12,9 @@ The network is `a15.PolicyNet` at the real shapes (spec/official_model.md §1.2,
 - Vision: depth 24, hidden 1024, FFN 4096, 16 heads, patch 16, temporal 2, merge 2, out 2048,
   2304 position embeddings, gelu_pytorch_tanh.
 - Expert: hidden 1024, FFN 3072, the VLM's layer types and heads; heads of §2.2 (wan_dim 3072).
-f32 everywhere, eager attention (as the official standard backend), transformers' pure-PyTorch GDN.
+f32 everywhere (or, with --dtype bfloat16, every parameter and activation in bf16: oneDNN runs the bf16
+matmuls, on AMX where the CPU has it), eager attention (as the official standard backend),
+transformers' pure-PyTorch GDN.
 
 Weights: the module tree is built on the `meta` device, materialised with `to_empty` (uninitialised
 memory, no duplicate copy; lm_head re-tied to the embedding), then every parameter is filled in place
@@ -228,7 +231,7 @@ def fill_parameters(net: a15.PolicyNet, seed: int, scales: a15.InitScales, worke
     return sum(p.numel() for p, _ in jobs)
 
 
-def build_policy(seed: int, vlm_dir: Path, workers: int) -> a15.A15Policy:
+def build_policy(seed: int, vlm_dir: Path, workers: int, dtype: torch.dtype = torch.float32) -> a15.A15Policy:
     # the tiny fixture's tokenizer, the released preprocessor config, the VLM config at the 2B shapes
     vlm_cfg_dict = a15.write_vlm_assets(TEXT, VISION, RELEASED_PROCESSOR, vlm_dir, TOKENIZER_DIR)
     policy_cfg = make_policy_config(vlm_dir)
@@ -237,6 +240,8 @@ def build_policy(seed: int, vlm_dir: Path, workers: int) -> a15.A15Policy:
         net = a15.build_net(policy_cfg, vlm_cfg_dict, EMBED_ROWS, WAN_DIM)
     t1 = time.perf_counter()
     net.to_empty(device="cpu")
+    # bf16: cast the (uninitialised) storage before the fill, so no f32 copy is ever made
+    net.to(dtype)
     # to_empty replaces each parameter per owning module, which unties lm_head from embed_tokens:
     # tie them again (the head is never run; this only avoids a second 2 GB table).
     embed = net.vlm.model.language_model.embed_tokens
@@ -252,7 +257,7 @@ def build_policy(seed: int, vlm_dir: Path, workers: int) -> a15.A15Policy:
     policy = a15.A15Policy(net, policy_cfg, vlm_cfg_dict, make_embodiment(), stats, vlm_dir, rotary="exact")
     t3 = time.perf_counter()
     assert net.vlm.lm_head.weight is embed.weight
-    assert embed.weight.shape == (EMBED_ROWS, 2048), embed.weight.shape
+    assert embed.weight.shape == (EMBED_ROWS, TEXT["hidden_size"]), embed.weight.shape
     by_part = {
         "vlm_text": sum(p.numel() for p in net.vlm.model.language_model.parameters()),
         "vision": sum(p.numel() for p in net.vlm.model.visual.parameters()),
@@ -260,7 +265,7 @@ def build_policy(seed: int, vlm_dir: Path, workers: int) -> a15.A15Policy:
     }
     by_part["heads"] = n - sum(by_part.values())
     log(f"params: {n / 1e9:.4f}B ({', '.join(f'{k} {v / 1e6:.1f}M' for k, v in by_part.items())}), "
-        f"{n * 4 / 2**30:.2f} GiB f32")
+        f"{n * dtype.itemsize / 2**30:.2f} GiB {dtype}")
     log(f"construction: meta build {t1 - t0:.2f} s, to_empty + seeded fill {t2 - t1:.2f} s, "
         f"policy/processor/rotary {t3 - t2:.2f} s; total {t3 - t0:.2f} s; peak RSS {peak_rss_mb():.0f} MB")
     return policy
@@ -297,7 +302,8 @@ def run_prefix_stack(policy: a15.A15Policy, pre: a15.Prepared, vision) -> a15.Pr
                       image_features=features, gdn_cache={})
 
 
-def control_step(policy: a15.A15Policy, obs: a15.Observation, noise: torch.Tensor) -> tuple[dict, dict]:
+def control_step(policy: a15.A15Policy, obs: a15.Observation, noise: torch.Tensor,
+                 dtype: torch.dtype = torch.float32) -> tuple[dict, dict]:
     times_ms: dict[str, float] = {}
     clock = time.perf_counter
     start = clock()
@@ -307,7 +313,7 @@ def control_step(policy: a15.A15Policy, obs: a15.Observation, noise: torch.Tenso
     times_ms["preprocess"] = (clock() - t0) * 1e3
 
     t0 = clock()
-    pixel_values = pre.pixel_values.to(torch.float32)
+    pixel_values = pre.pixel_values.to(dtype)
     vision = policy.net.vlm.model.get_image_features(pixel_values, pre.image_grid_thw, return_dict=True)
     times_ms["vision"] = (clock() - t0) * 1e3
 
@@ -316,17 +322,17 @@ def control_step(policy: a15.A15Policy, obs: a15.Observation, noise: torch.Tenso
     times_ms["prefix"] = (clock() - t0) * 1e3
 
     times, dt = a15.schedule_times("accumulated", policy.config["num_inference_steps"])
-    x = noise.to(torch.float32)[None]
+    x = noise.to(dtype)[None]
     velocities = []
     for k, t in enumerate(times):
         t0 = clock()
         v = policy.velocity(prefix, x, t)
-        x = x + dt * v
+        x = x + dt.to(dtype) * v
         times_ms[f"step_{k}"] = (clock() - t0) * 1e3
         velocities.append(v)
 
     t0 = clock()
-    actions = policy.postprocess(x[0].numpy(), pre.state)
+    actions = policy.postprocess(x[0].float().numpy(), pre.state)
     times_ms["post"] = (clock() - t0) * 1e3
     times_ms["total"] = (clock() - start) * 1e3
     return times_ms, {"pre": pre, "prefix": prefix, "velocities": velocities, "actions_model": x[0],
@@ -351,12 +357,12 @@ def check_against_reference(policy: a15.A15Policy, obs: a15.Observation, noise: 
 
 @torch.inference_mode()
 def measure(policy: a15.A15Policy, obs: a15.Observation, noise: torch.Tensor, repeats: int,
-            check: bool) -> tuple[list[dict], int]:
+            check: bool, dtype: torch.dtype = torch.float32) -> tuple[list[dict], int]:
     """One warm-up run (checked, excluded) and `repeats` timed runs. Returns (timed runs, prompt length)."""
     runs = []
     prompt_len = -1
     for r in range(repeats + 1):
-        times_ms, out = control_step(policy, obs, noise)
+        times_ms, out = control_step(policy, obs, noise, dtype)
         label = "warm-up" if r == 0 else f"run {r}/{repeats}"
         steps = [times_ms[f"step_{k}"] for k in range(STEPS)]
         log(f"{label}: preprocess {times_ms['preprocess']:.1f}, vision {times_ms['vision']:.1f}, "
@@ -374,12 +380,12 @@ def measure(policy: a15.A15Policy, obs: a15.Observation, noise: torch.Tensor, re
             f"{list(pre.pixel_values.shape)}), state bins {pre.state_bins.tolist()}")
         assert grid == [[1, 16, 16], [1, 16, 16]] and n_img == 128, (grid, n_img)
         assert int(pre.input_ids.max()) < EMBED_ROWS
-        am = out["actions_model"]
-        vmax = max(float(v.abs().max()) for v in out["velocities"])
+        am = out["actions_model"].float()
+        vmax = max(float(v.float().abs().max()) for v in out["velocities"])
         log(f"finite: actions_model |max| {float(am.abs().max()):.3g}, velocity |max| {vmax:.3g}, "
             f"actions [{out['actions'].shape[0]}, {out['actions'].shape[1]}]")
         assert torch.isfinite(am).all() and np.isfinite(out["actions"]).all()
-        if check:
+        if check and dtype == torch.float32:
             check_against_reference(policy, obs, noise, out)
     return runs, prompt_len
 
@@ -390,22 +396,26 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=3, help="timed runs after one excluded warm-up run")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--check", action="store_true", help="also compare against A15Policy.run_prefix (untimed)")
+    ap.add_argument("--dtype", choices=["float32", "bfloat16"], default="float32",
+                    help="parameters and activations (bfloat16: oneDNN bf16 matmuls)")
     args = ap.parse_args(argv)
     assert args.repeats >= 1
     torch.set_num_threads(args.threads)
-    log(f"torch {torch.__version__}, threads {torch.get_num_threads()}, repeats {args.repeats} (+1 warm-up)")
+    dtype = getattr(torch, args.dtype)
+    log(f"torch {torch.__version__}, threads {torch.get_num_threads()}, repeats {args.repeats} (+1 warm-up), "
+        f"{args.dtype}")
 
     with tempfile.TemporaryDirectory(prefix="a15_bench_vlm_") as tmp:
-        policy = build_policy(args.seed, Path(tmp), args.threads)
+        policy = build_policy(args.seed, Path(tmp), args.threads, dtype)
         policy.net.requires_grad_(False)
         obs, noise = make_inputs(policy, args.seed + 2)
-        runs, prompt_len = measure(policy, obs, noise, args.repeats, args.check)
+        runs, prompt_len = measure(policy, obs, noise, args.repeats, args.check, dtype)
 
     stages = ["preprocess", "vision", "prefix"] + [f"step_{k}" for k in range(STEPS)] + ["post", "total"]
     best = {s: round(min(run[s] for run in runs), 3) for s in stages}
     # The state and stats go back too, so the Rust side renders the same state bins (and the same
     # prompt length) as this run.
-    print(json.dumps({"threads": args.threads, "repeats": args.repeats, "prompt_len": prompt_len,
+    print(json.dumps({"threads": args.threads, "repeats": args.repeats, "prompt_len": prompt_len, "dtype": args.dtype,
                       "stages_ms": best, "peak_rss_mb": round(peak_rss_mb(), 1),
                       "torch": torch.__version__, "state": [float(x) for x in obs.state],
                       "stats": policy.stats}), flush=True)

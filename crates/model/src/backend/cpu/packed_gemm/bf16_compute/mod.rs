@@ -271,6 +271,7 @@ fn run_task(p: &Product<'_>, task: &Task) {
 }
 
 /// out[m, n] = bf16(x)[m, k] · Wᵀ, or out += … when `accumulate`, on `kernel`.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn gemm(
     kernel: Bf16Kernel,
     x: &[f32],
