@@ -38,6 +38,9 @@ enum Command {
     /// Replay recorded MCAP episodes through a policy: predicted vs recorded actions as MCAP
     /// channels, metrics and a plot. Without arguments, the bundled demo.
     Infer(commands::infer::Args),
+    /// What this machine and build can run on: CPU, GPU adapters (features, limits, a smoke
+    /// test) and the device each command uses.
+    Doctor(commands::doctor::Args),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -49,6 +52,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Fast(a) => commands::fast::run(a),
         Command::Embodiment(a) => commands::embodiment::run(a),
         Command::Infer(a) => commands::infer::run(a),
+        Command::Doctor(a) => commands::doctor::run(a),
     }
 }
 

@@ -41,6 +41,15 @@ pub enum Error {
     /// The backend was not compiled in, or has no adapter.
     #[error("backend unavailable: {0}")]
     BackendUnavailable(String),
+    /// The GPU backend failed on an adapter: none found, a limit a tensor exceeds, a shader that
+    /// does not compile, a device error. The message names the adapter and the limit.
+    #[error("{adapter}: {msg} (hint: --device cpu runs on the CPU backend)")]
+    Wgpu {
+        /// The adapter (`wgpu:0 llvmpipe (LLVM 15.0.6, 256 bits)`).
+        adapter: String,
+        /// What went wrong, with the limit and the size that exceeds it.
+        msg: String,
+    },
     /// A backend that lacks an op says so instead of panicking.
     #[error("op {op} is not supported on {device}")]
     Unsupported {

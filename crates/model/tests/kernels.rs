@@ -15,7 +15,7 @@ fn t(data: Vec<f32>, shape: &[usize], device: &Device) -> Tensor {
 
 for_each_backend! {
     /// `linear` (x · Wᵀ) and `matmul` at shapes below, at and above the GEMM's blocking.
-    fn linear_and_matmul(device, budget) budget { cpu: 1e-4 } {
+    fn linear_and_matmul(device, budget) budget { cpu: 1e-4, wgpu: 1e-4 } {
         let mut rng = Rng::new(1);
         for &(m, k, n) in &[(1, 7, 5), (13, 64, 33), (100, 96, 130), (300, 128, 64)] {
             let a = rng.vec(m * k, 1.0);
@@ -45,7 +45,7 @@ for_each_backend! {
 
 for_each_backend! {
     /// A batched `matmul_t` (rhs transposed, one rhs per batch entry).
-    fn matmul_t_batched(device, budget) budget { cpu: 1e-5 } {
+    fn matmul_t_batched(device, budget) budget { cpu: 1e-5, wgpu: 1e-5 } {
         let mut rng = Rng::new(10);
         let (bt, m, k, n) = (3, 5, 8, 6);
         let a = rng.vec(bt * m * k, 1.0);
@@ -76,7 +76,7 @@ for_each_backend! {
 
 for_each_backend! {
     /// `linear` with a bf16 weight computes with its widened values.
-    fn linear_bf16_weight(device, budget) budget { cpu: 1e-4 } {
+    fn linear_bf16_weight(device, budget) budget { cpu: 1e-4, wgpu: 1e-4 } {
         let mut rng = Rng::new(2);
         let (m, k, n) = (9, 40, 17);
         let x = rng.vec(m * k, 1.0);
@@ -131,7 +131,7 @@ fn delta_rule_inputs(
 
 for_each_backend! {
     /// The gated delta rule, recurrent and chunked, against its defining recurrence.
-    fn delta_rule(device, budget) budget { cpu: 2e-5 } {
+    fn delta_rule(device, budget) budget { cpu: 2e-5, wgpu: 2e-5 } {
         let mut rng = Rng::new(3);
         // Hk ≠ Hv (ratio 3), Dk ≠ Dv, lengths below, at and across chunk boundaries.
         for &(len, hk, hv, dk, dv) in &[
@@ -184,7 +184,7 @@ for_each_backend! {
 for_each_backend! {
     /// Chunked against recurrent at Qwen3.5-2B's head shape (128, 150 tokens); the CPU budget
     /// is issue 2's: ≤ 1e-5.
-    fn delta_rule_chunked_vs_recurrent_2b(device, budget) budget { cpu: 1e-5 } {
+    fn delta_rule_chunked_vs_recurrent_2b(device, budget) budget { cpu: 1e-5, wgpu: 1e-5 } {
         let mut rng = Rng::new(4);
         let [q, k, v, g, beta] = delta_rule_inputs(&mut rng, 150, 4, 4, 128, 128, device);
         let (o1, s1) =
@@ -212,7 +212,7 @@ for_each_backend! {
     /// The chunked rule under strong decay. Per-token log-decays down to −20 (A up to 16, as the
     /// fixtures draw A_log): the cumulative decay inside a chunk reaches −10³, where an f32
     /// cumsum loses 1e-4 relative accuracy.
-    fn delta_rule_strong_decay(device, budget) budget { cpu: 1e-5 } {
+    fn delta_rule_strong_decay(device, budget) budget { cpu: 1e-5, wgpu: 1e-5 } {
         let mut rng = Rng::new(8);
         let (len, hk, hv, dk, dv) = (160, 2, 6, 8, 12);
         let [q, k, v, _, beta] = delta_rule_inputs(&mut rng, len, hk, hv, dk, dv, device);
@@ -297,7 +297,7 @@ fn delta_rule_leaves_the_floating_point_mode_as_it_was() {
 
 for_each_backend! {
     /// Grouped-query attention (6 heads on 2 kv heads, Dk ≠ Dv) under every mask kind.
-    fn attention_gqa(device, budget) budget { cpu: 1e-5 } {
+    fn attention_gqa(device, budget) budget { cpu: 1e-5, wgpu: 1e-5 } {
         let t = |data, shape: &[usize]| t(data, shape, device);
         let mut rng = Rng::new(5);
         let (heads, kv, d, dv) = (6, 2, 16, 12);
@@ -376,7 +376,7 @@ for_each_backend! {
 
 for_each_backend! {
     /// The depthwise causal conv + SiLU, and its continuation from a carried state.
-    fn causal_conv1d(device, budget) budget { cpu: 1e-6 } {
+    fn causal_conv1d(device, budget) budget { cpu: 1e-6, wgpu: 1e-6 } {
         let t = |data, shape: &[usize]| t(data, shape, device);
         let mut rng = Rng::new(6);
         for &(len, c, kernel) in &[(1, 5, 4), (10, 7, 4), (33, 16, 3), (2, 3, 4)] {
@@ -411,7 +411,7 @@ for_each_backend! {
 
 for_each_backend! {
     /// RMSNorm against its formula.
-    fn rms_norm(device, budget) budget { cpu: 1e-5 } {
+    fn rms_norm(device, budget) budget { cpu: 1e-5, wgpu: 1e-5 } {
         let t = |data, shape: &[usize]| t(data, shape, device);
         let mut rng = Rng::new(7);
         let (rows, n) = (5, 24);
@@ -438,7 +438,7 @@ for_each_backend! {
 for_each_backend! {
     /// RoPE: rotating by angle a then by −a is the identity on the rotary dims; one pair rotates
     /// like a complex number; the dims past the rotary slice pass through untouched.
-    fn rope(device, budget) budget { cpu: 1e-5 } {
+    fn rope(device, budget) budget { cpu: 1e-5, wgpu: 1e-5 } {
         let t = |data, shape: &[usize]| t(data, shape, device);
         let mut rng = Rng::new(17);
         let (tok, heads, hd, rd) = (3, 2, 8, 4);

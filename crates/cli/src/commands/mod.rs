@@ -1,5 +1,6 @@
 //! One module per subcommand.
 pub mod act;
+pub mod doctor;
 pub mod embodiment;
 pub mod fast;
 pub mod infer;

@@ -12,6 +12,8 @@
 pub(crate) mod cpu;
 pub mod reference;
 mod storage;
+#[cfg(feature = "wgpu")]
+pub mod wgpu;
 
 pub(crate) use storage::Storage;
 

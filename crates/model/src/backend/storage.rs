@@ -6,6 +6,8 @@
 //! once, at construction, with "built without …".
 
 use super::cpu::CpuStorage;
+#[cfg(feature = "wgpu")]
+use super::wgpu::WgpuStorage;
 use super::{
     AttentionDims, BackendStorage, BinaryOp, DeltaRuleDims, DeltaRuleMode, MaskSpec, MatmulDims,
     NormOp, UnaryOp,
@@ -20,8 +22,9 @@ use std::sync::Arc;
 pub(crate) enum Storage {
     /// Host memory (faer GEMM, rayon loops).
     Cpu(CpuStorage),
-    // The wgpu backend joins here as `#[cfg(feature = "wgpu")] Wgpu(wgpu::WgpuStorage)`, with an
-    // arm in `on_backend!`, in each pair match below and in the constructors.
+    /// A buffer on a wgpu adapter (WGSL kernels).
+    #[cfg(feature = "wgpu")]
+    Wgpu(WgpuStorage),
     /// A weight the checkpoint lacks or holds with another shape or dtype; see [`AbsentWeight`].
     Absent(AbsentWeight),
 }
@@ -92,14 +95,18 @@ macro_rules! on_backend {
     ($storage:expr, $op:expr, |$s:ident| $body:expr) => {
         match $storage {
             Storage::Cpu($s) => $body,
+            #[cfg(feature = "wgpu")]
+            Storage::Wgpu($s) => $body,
             Storage::Absent(absent) => Err(absent.error($op)),
         }
     };
 }
 
+#[cfg(not(feature = "wgpu"))]
 fn wgpu_unavailable() -> Error {
     Error::BackendUnavailable(
-        "wgpu: this build has no wgpu backend kernels yet (built without the `wgpu` feature or its kernels)".into(),
+        "wgpu: built without the `wgpu` feature (rebuild with `--features wgpu`, or use --device cpu)"
+            .into(),
     )
 }
 
@@ -108,6 +115,9 @@ impl Storage {
     pub(crate) fn from_f32(data: Vec<f32>, device: &Device) -> Result<Storage> {
         match device {
             Device::Cpu => Ok(Storage::Cpu(CpuStorage::F32(data))),
+            #[cfg(feature = "wgpu")]
+            Device::Wgpu(n) => Ok(Storage::Wgpu(WgpuStorage::from_f32(&data, *n)?)),
+            #[cfg(not(feature = "wgpu"))]
             Device::Wgpu(_) => Err(wgpu_unavailable()),
         }
     }
@@ -116,6 +126,9 @@ impl Storage {
     pub(crate) fn from_bf16(data: Vec<bf16>, device: &Device) -> Result<Storage> {
         match device {
             Device::Cpu => Ok(Storage::Cpu(CpuStorage::BF16(data))),
+            #[cfg(feature = "wgpu")]
+            Device::Wgpu(n) => Ok(Storage::Wgpu(WgpuStorage::from_bf16(&data, *n)?)),
+            #[cfg(not(feature = "wgpu"))]
             Device::Wgpu(_) => Err(wgpu_unavailable()),
         }
     }
@@ -124,6 +137,9 @@ impl Storage {
     pub(crate) fn from_i64(data: Vec<i64>, device: &Device) -> Result<Storage> {
         match device {
             Device::Cpu => Ok(Storage::Cpu(CpuStorage::I64(data))),
+            #[cfg(feature = "wgpu")]
+            Device::Wgpu(n) => Ok(Storage::Wgpu(WgpuStorage::from_i64(&data, *n)?)),
+            #[cfg(not(feature = "wgpu"))]
             Device::Wgpu(_) => Err(wgpu_unavailable()),
         }
     }
@@ -132,6 +148,9 @@ impl Storage {
     pub(crate) fn zeros(len: usize, device: &Device) -> Result<Storage> {
         match device {
             Device::Cpu => Ok(Storage::Cpu(CpuStorage::F32(vec![0.0; len]))),
+            #[cfg(feature = "wgpu")]
+            Device::Wgpu(n) => Ok(Storage::Wgpu(WgpuStorage::zeros(len, *n)?)),
+            #[cfg(not(feature = "wgpu"))]
             Device::Wgpu(_) => Err(wgpu_unavailable()),
         }
     }
@@ -148,6 +167,8 @@ impl Storage {
     pub(crate) fn device(&self) -> Device {
         match self {
             Storage::Cpu(s) => s.device(),
+            #[cfg(feature = "wgpu")]
+            Storage::Wgpu(s) => s.device(),
             Storage::Absent(a) => a.device,
         }
     }
@@ -155,6 +176,8 @@ impl Storage {
     pub(crate) fn dtype(&self) -> DType {
         match self {
             Storage::Cpu(s) => s.dtype(),
+            #[cfg(feature = "wgpu")]
+            Storage::Wgpu(s) => s.dtype(),
             Storage::Absent(a) => a.dtype,
         }
     }
@@ -164,6 +187,8 @@ impl Storage {
     pub(crate) fn size_in_bytes(&self) -> usize {
         match self {
             Storage::Cpu(s) => s.size_in_bytes(),
+            #[cfg(feature = "wgpu")]
+            Storage::Wgpu(s) => s.size_in_bytes(),
             Storage::Absent(_) => 0,
         }
     }
@@ -179,6 +204,8 @@ impl Storage {
     pub(crate) fn to_dtype(&self, dtype: DType) -> Result<Storage> {
         match self {
             Storage::Cpu(s) => s.to_dtype(dtype).map(Storage::Cpu),
+            #[cfg(feature = "wgpu")]
+            Storage::Wgpu(s) => s.to_dtype(dtype).map(Storage::Wgpu),
             Storage::Absent(a) => Ok(Storage::Absent(AbsentWeight { dtype, ..a.clone() })),
         }
     }
@@ -188,6 +215,8 @@ impl Storage {
     pub(crate) fn prepare_linear_weight(&self, n: usize, k: usize) -> Result<Option<Storage>> {
         match self {
             Storage::Cpu(s) => Ok(s.prepare_linear_weight(n, k)?.map(Storage::Cpu)),
+            #[cfg(feature = "wgpu")]
+            Storage::Wgpu(s) => Ok(s.prepare_linear_weight(n, k)?.map(Storage::Wgpu)),
             Storage::Absent(_) => Ok(None),
         }
     }
@@ -198,6 +227,8 @@ impl Storage {
         match self {
             Storage::Cpu(s) => s.pack_for_linear(n, k).map(Storage::Cpu),
             // Another backend answers Error::Unsupported here.
+            #[cfg(feature = "wgpu")]
+            Storage::Wgpu(s) => Err(s.unsupported("pack_for_cpu_linear")),
             Storage::Absent(a) => Err(a.error("pack_for_cpu_linear")),
         }
     }
@@ -210,6 +241,8 @@ impl Storage {
     pub(crate) fn matmul(&self, rhs: &Storage, dims: MatmulDims) -> Result<Storage> {
         match (self, rhs) {
             (Storage::Cpu(a), Storage::Cpu(b)) => a.matmul(b, dims).map(Storage::Cpu),
+            #[cfg(feature = "wgpu")]
+            (Storage::Wgpu(a), Storage::Wgpu(b)) => a.matmul(b, dims).map(Storage::Wgpu),
             (lhs, rhs) => Err(mismatch("matmul", lhs, rhs)),
         }
     }
@@ -225,6 +258,10 @@ impl Storage {
             (Storage::Cpu(x), Storage::Cpu(w)) => x
                 .linear(w, optional(bias_op, self, bias)?, dims)
                 .map(Storage::Cpu),
+            #[cfg(feature = "wgpu")]
+            (Storage::Wgpu(x), Storage::Wgpu(w)) => x
+                .linear(w, optional(bias_op, self, bias)?, dims)
+                .map(Storage::Wgpu),
             (lhs, rhs) => Err(mismatch("linear", lhs, rhs)),
         }
     }
@@ -232,6 +269,8 @@ impl Storage {
     pub(crate) fn unary(&self, op: UnaryOp) -> Result<Storage> {
         match self {
             Storage::Cpu(s) => s.unary(op).map(Storage::Cpu),
+            #[cfg(feature = "wgpu")]
+            Storage::Wgpu(s) => s.unary(op).map(Storage::Wgpu),
             // A load-time transform of a weight (a norm's +1, A_log's −exp) keeps it absent.
             Storage::Absent(a) => Ok(Storage::Absent(a.clone())),
         }
@@ -240,6 +279,8 @@ impl Storage {
     pub(crate) fn binary(&self, rhs: &Storage, op: BinaryOp) -> Result<Storage> {
         match (self, rhs) {
             (Storage::Cpu(a), Storage::Cpu(b)) => a.binary(b, op).map(Storage::Cpu),
+            #[cfg(feature = "wgpu")]
+            (Storage::Wgpu(a), Storage::Wgpu(b)) => a.binary(b, op).map(Storage::Wgpu),
             (lhs, rhs) => Err(mismatch("binary", lhs, rhs)),
         }
     }
@@ -385,6 +426,10 @@ impl Storage {
         match (self, src) {
             (Storage::Cpu(t), Storage::Cpu(s)) => {
                 t.scatter_rows(rows, s, row_len).map(Storage::Cpu)
+            }
+            #[cfg(feature = "wgpu")]
+            (Storage::Wgpu(t), Storage::Wgpu(s)) => {
+                t.scatter_rows(rows, s, row_len).map(Storage::Wgpu)
             }
             (lhs, rhs) => Err(mismatch("scatter_rows", lhs, rhs)),
         }

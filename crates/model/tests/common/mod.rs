@@ -19,15 +19,15 @@
 /// ```
 ///
 /// The wgpu backend's tests come with `--features wgpu`: a body with a budget runs there with
-/// its `wgpu:` budget (`budget { cpu: 1e-5, wgpu: 1e-3 }`) and is listed as ignored until that
-/// budget is set; a body without one is ignored until the backend has kernels (one `ignore`
-/// below to drop).
+/// its `wgpu:` budget (`budget { cpu: 1e-5, wgpu: 1e-4 }`; a body without a `wgpu:` budget is
+/// listed as ignored until one is set), a body without a budget simply runs there. Without an
+/// adapter a wgpu test fails, saying how to install one ([`wgpu_device`]).
 macro_rules! for_each_backend {
     (@wgpu $wgpu:expr) => {
         #[cfg(feature = "wgpu")]
         #[test]
         fn wgpu() {
-            run(&internvla_model::Device::Wgpu(0), $wgpu)
+            run(&$crate::common::wgpu_device(), $wgpu)
         }
     };
     (@wgpu) => {
@@ -35,7 +35,7 @@ macro_rules! for_each_backend {
         #[test]
         #[ignore = "no wgpu error budget for this op yet"]
         fn wgpu() {
-            run(&internvla_model::Device::Wgpu(0), 0.0)
+            run(&$crate::common::wgpu_device(), 0.0)
         }
     };
     (
@@ -76,10 +76,8 @@ macro_rules! for_each_backend {
 
             #[cfg(feature = "wgpu")]
             #[test]
-            // The hook for the wgpu backend: drop this `ignore` when its kernels land.
-            #[ignore = "the wgpu backend has no kernels yet"]
             fn wgpu() {
-                run(&internvla_model::Device::Wgpu(0))
+                run(&$crate::common::wgpu_device())
             }
         }
     };
@@ -127,4 +125,19 @@ pub fn tensor(
     device: &internvla_model::Device,
 ) -> internvla_model::Tensor {
     internvla_model::Tensor::from_f32(data, shape.to_vec(), device).expect("test tensor")
+}
+
+/// The first wgpu adapter, for a wgpu test. Without one the test fails loudly (CI runs them on
+/// Mesa's lavapipe, which `scripts/test.sh` installs), with how to get one.
+#[cfg(feature = "wgpu")]
+pub fn wgpu_device() -> internvla_model::Device {
+    let device = internvla_model::Device::Wgpu(0);
+    if let Err(e) = internvla_model::Tensor::zeros([1], &device) {
+        panic!(
+            "the wgpu tests need a GPU adapter and found none: {e}\n\
+             install the software one with `apt-get install -y mesa-vulkan-drivers libvulkan1` \
+             (scripts/test.sh does), or build without `--features wgpu`"
+        );
+    }
+    device
 }
