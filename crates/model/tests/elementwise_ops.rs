@@ -30,7 +30,7 @@ for_each_backend! {
                 0.5 * x * (1.0 + (0.797_884_560_8 * (x + 0.044715 * x * x * x)).tanh())
             }),
             ("gelu_erf", |t| t.gelu_erf().unwrap(), |x| {
-                0.5 * x * (1.0 + libm_erf(x / std::f64::consts::SQRT_2))
+                0.5 * x * (1.0 + libm::erf(x / std::f64::consts::SQRT_2))
             }),
             ("softplus", |t| t.softplus().unwrap(), |x| if x > 20.0 { x } else { x.exp().ln_1p() }),
             ("affine", |t| t.affine(0.5, -2.0).unwrap(), |x| x * 0.5 - 2.0),
@@ -47,27 +47,6 @@ for_each_backend! {
             assert!(((*g as f64 - w) / w).abs() < 1e-6, "exp({v}) = {g} vs {w}");
         }
     }
-}
-
-/// erf for the reference (Abramowitz–Stegun 7.1.28 is too coarse; use the series/continued
-/// fraction through std's erfc-free route: erf(x) = 2/√π Σ ... for |x| < 3, else ±1 − tail).
-fn libm_erf(x: f64) -> f64 {
-    // Taylor series, converges fast for |x| ≤ 9 in f64 with enough terms.
-    if x.abs() > 6.0 {
-        return x.signum();
-    }
-    let mut sum = 0.0;
-    let mut term = x;
-    let mut n = 0.0;
-    while term.abs() > 1e-17 * sum.abs().max(1e-300) || n < 5.0 {
-        sum += term / (2.0 * n + 1.0);
-        n += 1.0;
-        term *= -x * x / n;
-        if n > 400.0 {
-            break;
-        }
-    }
-    sum * 2.0 / std::f64::consts::PI.sqrt()
 }
 
 for_each_backend! {

@@ -115,6 +115,10 @@ pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
 #[track_caller]
 pub fn assert_close(what: &str, got: &[f32], want: &[f32], tol: f32) {
     let d = max_abs_diff(got, want);
+    // The measured error of every comparison, for setting and reporting budgets.
+    if std::env::var_os("INTERNVLA_PRINT_ERRORS").is_some() {
+        eprintln!("max |Δ| {d:.2e} (budget {tol:.0e}): {what}");
+    }
     assert!(d <= tol, "{what}: max |Δ| = {d:.3e} > {tol:.1e}");
 }
 
