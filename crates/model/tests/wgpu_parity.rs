@@ -62,7 +62,8 @@ fn load_lm(case: &str, device: &Device, mode: DeltaRuleMode) -> Qwen35ForCausalL
     lm
 }
 
-/// Logits of both prompts, of a decode step after a cached prefill and of a continuation chunk:
+/// Logits of both prompts (chunked and recurrent delta rule) and of decode steps after a cached
+/// prefill:
 /// wgpu against the CPU backend (≤ 1e-3) and against transformers (≤ 1e-3).
 fn check_lm(case: &str) {
     let gpu = common::wgpu_device();
@@ -82,7 +83,10 @@ fn check_lm(case: &str) {
             assert!(d <= TOL && dg <= TOL, "{case} {prompt} {mode:?}: |Δ| cpu {d:.3e} torch {dg:.3e}");
         }
     }
-    // Decode with the cache on the device, then a multi-token continuation.
+    // Decode with the cache on the device (where the fixture has a decode golden).
+    if g.record("decode.prompt_ids").is_none() {
+        return;
+    }
     let lm = load_lm(case, &gpu, DeltaRuleMode::Chunked(64));
     let mut cache = lm.model.new_cache();
     let prompt = ids(&g, "decode.prompt_ids");
