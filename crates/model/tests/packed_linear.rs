@@ -29,7 +29,7 @@ fn prepared(w: &Tensor) -> Tensor {
 
 for_each_backend! {
     /// `linear` (with bias) and a batch-shared `matmul_t` through a prepared weight.
-    fn prepared_linear(device, budget) budget { cpu: 1e-4 } {
+    fn prepared_linear(device, budget) budget { cpu: 1e-4, wgpu: 1e-4 } {
         let mut rng = Rng::new(21);
         for &(lead, m, k, n) in &[
             (1, 1, 64, 96),
@@ -82,7 +82,7 @@ for_each_backend! {
 for_each_backend! {
     /// A prepared bf16 weight stays bf16, computes with its widened values and unpacks to its
     /// original bits.
-    fn prepared_bf16_linear(device, budget) budget { cpu: 1e-4 } {
+    fn prepared_bf16_linear(device, budget) budget { cpu: 1e-4, wgpu: 1e-4 } {
         let mut rng = Rng::new(22);
         let (m, k, n) = (33, 200, 130);
         let x = rng.vec(m * k, 1.0);
@@ -181,7 +181,7 @@ fn other_ops_on_a_packed_weight_are_typed_errors() {
 for_each_backend! {
     /// `Linear::load` goes through the linear-weight hook (on the CPU: wide layers packed,
     /// narrow ones left row-major for faer) and computes what its plain weight computes.
-    fn linear_load_prepares_the_weight(device, budget) budget { cpu: 1e-4 } {
+    fn linear_load_prepares_the_weight(device, budget) budget { cpu: 1e-4, wgpu: 1e-4 } {
         for policy in [WeightDTypePolicy::F32, WeightDTypePolicy::KeepBf16Matrices] {
             let wide = synthetic::synthesize(device, 1, policy, |w| {
                 Linear::load(&w.pp("up_proj"), 3072, 1024, false)
