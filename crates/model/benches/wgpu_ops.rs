@@ -79,27 +79,33 @@ fn ops() {
         }
     }
     let (l, heads, kv, hd) = (256, 8, 2, 128);
-    report(&format!("attention causal {l}x{l}, {heads}/{kv} heads, d {hd}"), |d| {
-        let q = random(&[l, heads, hd], 3, 1.0, d);
-        let k = random(&[l, kv, hd], 4, 1.0, d);
-        let v = random(&[l, kv, hd], 5, 1.0, d);
-        Box::new(move || {
-            Tensor::attention(&q, &k, &v, AttentionMask::Causal { offset: 0 }, 0.088).unwrap()
-        })
-    });
+    report(
+        &format!("attention causal {l}x{l}, {heads}/{kv} heads, d {hd}"),
+        |d| {
+            let q = random(&[l, heads, hd], 3, 1.0, d);
+            let k = random(&[l, kv, hd], 4, 1.0, d);
+            let v = random(&[l, kv, hd], 5, 1.0, d);
+            Box::new(move || {
+                Tensor::attention(&q, &k, &v, AttentionMask::Causal { offset: 0 }, 0.088).unwrap()
+            })
+        },
+    );
     let (len, h, dk) = (128, 8, 128);
-    report(&format!("gated delta rule {len} tokens, {h} heads, 128x128"), |d| {
-        let q = random(&[len, h, dk], 6, 1.0, d).l2_norm(1e-6).unwrap();
-        let k = random(&[len, h, dk], 7, 1.0, d).l2_norm(1e-6).unwrap();
-        let v = random(&[len, h, dk], 8, 1.0, d);
-        let g = random(&[len, h], 9, 0.5, d).affine(1.0, -0.6).unwrap();
-        let beta = random(&[len, h], 10, 0.5, d).sigmoid().unwrap();
-        Box::new(move || {
-            Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, None, DeltaRuleMode::Chunked(64))
-                .unwrap()
-                .0
-        })
-    });
+    report(
+        &format!("gated delta rule {len} tokens, {h} heads, 128x128"),
+        |d| {
+            let q = random(&[len, h, dk], 6, 1.0, d).l2_norm(1e-6).unwrap();
+            let k = random(&[len, h, dk], 7, 1.0, d).l2_norm(1e-6).unwrap();
+            let v = random(&[len, h, dk], 8, 1.0, d);
+            let g = random(&[len, h], 9, 0.5, d).affine(1.0, -0.6).unwrap();
+            let beta = random(&[len, h], 10, 0.5, d).sigmoid().unwrap();
+            Box::new(move || {
+                Tensor::gated_delta_rule(&q, &k, &v, &g, &beta, None, DeltaRuleMode::Chunked(64))
+                    .unwrap()
+                    .0
+            })
+        },
+    );
     report("rms_norm 256x2048", |d| {
         let x = random(&[256, 2048], 11, 1.0, d);
         let w = random(&[2048], 12, 1.0, d);
@@ -120,7 +126,8 @@ fn ops() {
 
 /// One 10-step denoising of the tiny A1.5 fixture (prefix computed once, outside the timing).
 fn flow_steps() {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/policy/tiny_a15_f32");
+    let dir =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/policy/tiny_a15_f32");
     let mut results = Vec::new();
     for device in [Device::Cpu, GPU] {
         let cfg = A15Config::from_path(&dir).expect("config");

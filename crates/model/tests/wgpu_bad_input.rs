@@ -27,7 +27,9 @@ fn adapter_zero() -> std::sync::MutexGuard<'static, ()> {
 #[test]
 fn an_adapter_number_that_does_not_exist_is_an_error() {
     let _lock = adapter_zero();
-    let e = Tensor::zeros([4], &Device::Wgpu(9)).unwrap_err().to_string();
+    let e = Tensor::zeros([4], &Device::Wgpu(9))
+        .unwrap_err()
+        .to_string();
     assert!(
         e.contains("wgpu:9") && e.contains("no adapter 9") && e.contains("--device cpu"),
         "{e}"
@@ -39,7 +41,9 @@ fn no_adapter_at_all_says_how_to_get_one() {
     let _lock = adapter_zero();
     // A backend this build has no driver for finds no adapter.
     std::env::set_var("WGPU_BACKEND", "metal");
-    let e = Tensor::zeros([4], &Device::Wgpu(3)).unwrap_err().to_string();
+    let e = Tensor::zeros([4], &Device::Wgpu(3))
+        .unwrap_err()
+        .to_string();
     std::env::remove_var("WGPU_BACKEND");
     assert!(
         e.contains("no GPU adapter found")
@@ -89,16 +93,28 @@ fn a_weight_larger_than_one_binding_is_split_into_windows() {
     };
     assert_close("windowed linear", &on(&SMALL), &on(&Device::Cpu), 1e-4);
     // The same weight stored as bf16 (43 KB fits; 600 rows = 86 KB does not).
-    let w16: Vec<half::bf16> = rng.vec(600 * k, 1.0).into_iter().map(half::bf16::from_f32).collect();
+    let w16: Vec<half::bf16> = rng
+        .vec(600 * k, 1.0)
+        .into_iter()
+        .map(half::bf16::from_f32)
+        .collect();
     let on16 = |d: &Device| {
         Tensor::from_f32(x.clone(), [m, k], d)
             .unwrap()
-            .linear(&Tensor::from_bf16(w16.clone(), vec![600, k], d).unwrap(), None)
+            .linear(
+                &Tensor::from_bf16(w16.clone(), vec![600, k], d).unwrap(),
+                None,
+            )
             .unwrap()
             .to_vec_f32()
             .unwrap()
     };
-    assert_close("windowed bf16 linear", &on16(&SMALL), &on16(&Device::Cpu), 1e-4);
+    assert_close(
+        "windowed bf16 linear",
+        &on16(&SMALL),
+        &on16(&Device::Cpu),
+        1e-4,
+    );
 }
 
 #[test]

@@ -79,8 +79,13 @@ fn check_lm(case: &str) {
             let dg = got
                 .max_abs_diff(&load_golden(&g, &format!("{prompt}.logits")))
                 .unwrap();
-            eprintln!("{case} {prompt} {mode:?}: wgpu logits |Δ| vs cpu {d:.2e}, vs torch {dg:.2e}");
-            assert!(d <= TOL && dg <= TOL, "{case} {prompt} {mode:?}: |Δ| cpu {d:.3e} torch {dg:.3e}");
+            eprintln!(
+                "{case} {prompt} {mode:?}: wgpu logits |Δ| vs cpu {d:.2e}, vs torch {dg:.2e}"
+            );
+            assert!(
+                d <= TOL && dg <= TOL,
+                "{case} {prompt} {mode:?}: |Δ| cpu {d:.3e} torch {dg:.3e}"
+            );
         }
     }
     // Decode with the cache on the device (where the fixture has a decode golden).
@@ -105,9 +110,15 @@ fn check_lm(case: &str) {
             .unwrap()
             .to_vec_f32()
             .unwrap();
-        worst = worst.max(common::max_abs_diff(&row, &want[j * vocab..(j + 1) * vocab]));
+        worst = worst.max(common::max_abs_diff(
+            &row,
+            &want[j * vocab..(j + 1) * vocab],
+        ));
     }
-    eprintln!("{case}: wgpu decode ({} steps) logits |Δ| vs torch {worst:.2e}", steps.len());
+    eprintln!(
+        "{case}: wgpu decode ({} steps) logits |Δ| vs torch {worst:.2e}",
+        steps.len()
+    );
     assert!(worst <= TOL, "{case}: decode logits |Δ| {worst:.3e}");
 }
 
@@ -158,7 +169,10 @@ fn policy_actions(
         .filter(|&i| prompt[i] == vlm.image_token_id)
         .collect();
     let embeds = embeds
-        .scatter_rows(&pads, &on(device, &load_golden(&g, "prefix.image_features")))
+        .scatter_rows(
+            &pads,
+            &on(device, &load_golden(&g, "prefix.image_features")),
+        )
         .unwrap();
     let pos = load_golden(&g, "pre.positions").to_vec_i64().unwrap();
     let n = prompt.len();
@@ -212,8 +226,14 @@ fn check_policy(case: &str, dtype: WeightDTypePolicy) {
             "{case} {dtype:?} {foresight:?}: wgpu vs cpu actions |Δ| {d:.2e}, first prefix key |Δ| \
              {dkv:.2e}; denoising: {dispatches} dispatches in {submissions} submissions"
         );
-        assert!(d <= TOL, "{case} {foresight:?}: wgpu actions |Δ| {d:.3e} > {TOL:.0e}");
-        assert!(dkv <= TOL, "{case} {foresight:?}: wgpu prefix K |Δ| {dkv:.3e}");
+        assert!(
+            d <= TOL,
+            "{case} {foresight:?}: wgpu actions |Δ| {d:.3e} > {TOL:.0e}"
+        );
+        assert!(
+            dkv <= TOL,
+            "{case} {foresight:?}: wgpu prefix K |Δ| {dkv:.3e}"
+        );
     }
 }
 

@@ -43,9 +43,9 @@ fn wgpu_report() -> Option<String> {
             "    backend {}, device type {}, driver {}",
             a.backend, a.device_type, a.driver
         );
-        let subgroups = a
-            .subgroups
-            .map_or("no".to_string(), |(lo, hi)| format!("yes (sizes {lo}..{hi})"));
+        let subgroups = a.subgroups.map_or("no".to_string(), |(lo, hi)| {
+            format!("yes (sizes {lo}..{hi})")
+        });
         println!(
             "    features: shader-f16 {}, subgroups {subgroups}",
             if a.shader_f16 { "yes" } else { "no" }
@@ -62,8 +62,12 @@ fn wgpu_report() -> Option<String> {
         // A 64×96×80 linear layer on the adapter against the CPU backend.
         let device = Device::Wgpu(a.ordinal);
         let (m, k, n) = (64, 96, 80);
-        let x: Vec<f32> = (0..m * k).map(|i| ((i * 7 % 13) as f32 - 6.0) / 7.0).collect();
-        let w: Vec<f32> = (0..n * k).map(|i| ((i * 5 % 11) as f32 - 5.0) / 9.0).collect();
+        let x: Vec<f32> = (0..m * k)
+            .map(|i| ((i * 7 % 13) as f32 - 6.0) / 7.0)
+            .collect();
+        let w: Vec<f32> = (0..n * k)
+            .map(|i| ((i * 5 % 11) as f32 - 5.0) / 9.0)
+            .collect();
         let smoke = || -> internvla_model::Result<f32> {
             let cpu = Tensor::from_f32(x.clone(), [m, k], &Device::Cpu)?
                 .linear(&Tensor::from_f32(w.clone(), [n, k], &Device::Cpu)?, None)?;

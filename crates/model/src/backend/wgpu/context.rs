@@ -180,14 +180,13 @@ impl WgpuContext {
         if let Some(b) = opts.max_buffer_size {
             limits.max_buffer_size = limits.max_buffer_size.min(b);
         }
-        let (device, queue) =
-            pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-                label: Some("internvla"),
-                required_features: wgpu::Features::empty(),
-                required_limits: limits.clone(),
-                ..Default::default()
-            }))
-            .map_err(|e| format!("{} refused a device: {e}", info.name))?;
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("internvla"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            ..Default::default()
+        }))
+        .map_err(|e| format!("{} refused a device: {e}", info.name))?;
         // wgpu's default handler panics; keep the first error and report it from the next op.
         let device_error: Arc<Mutex<Option<String>>> = Arc::default();
         let sink = device_error.clone();

@@ -47,7 +47,11 @@ pub(super) fn binary(a: &WgpuStorage, b: &WgpuStorage, op: BinaryOp) -> Result<W
         Kernel::Binary,
         Spec::None,
         &[word(a.len)?, word(b.len.max(1))?, code],
-        &[Bind::Whole(&a.buf), Bind::Whole(&b.buf), Bind::Whole(&out.buf)],
+        &[
+            Bind::Whole(&a.buf),
+            Bind::Whole(&b.buf),
+            Bind::Whole(&out.buf),
+        ],
         grid(ctx, a.len as u64)?,
     )?;
     Ok(out)
@@ -67,7 +71,11 @@ pub(super) fn norm(
     gate: Option<&WgpuStorage>,
 ) -> Result<WgpuStorage> {
     x.f32_only("norm")?;
-    for (p, what) in [(weight, "norm weight"), (bias, "norm bias"), (gate, "norm gate")] {
+    for (p, what) in [
+        (weight, "norm weight"),
+        (bias, "norm bias"),
+        (gate, "norm gate"),
+    ] {
         if let Some(p) = p {
             p.f32_only(what)?;
             x.same_device(p, "norm")?;

@@ -72,7 +72,10 @@ pub(super) fn matmul(
             let start = n0 as u64 * row_bytes;
             let aligned = start / align * align;
             let size = (start - aligned + n_count as u64 * row_bytes).min(b_bytes - aligned);
-            (Bind::Window(&b.buf, aligned, size), (start - aligned) / esize)
+            (
+                Bind::Window(&b.buf, aligned, size),
+                (start - aligned) / esize,
+            )
         } else {
             (Bind::Whole(&b.buf), 0)
         };

@@ -107,13 +107,20 @@ pub(super) fn scatter_rows(
     if rows.is_empty() || row_len == 0 {
         return Ok(out);
     }
-    let rows32 = rows.iter().map(|&r| word(r)).collect::<Result<Vec<u32>>>()?;
+    let rows32 = rows
+        .iter()
+        .map(|&r| word(r))
+        .collect::<Result<Vec<u32>>>()?;
     let row_buf = WgpuStorage::upload_u32(ctx, "scatter rows", &rows32)?;
     ctx.dispatch(
         Kernel::Scatter,
         Spec::None,
         &[word(rows.len())?, word(row_len)?],
-        &[Bind::Whole(&row_buf), Bind::Whole(&src.buf), Bind::Whole(&out.buf)],
+        &[
+            Bind::Whole(&row_buf),
+            Bind::Whole(&src.buf),
+            Bind::Whole(&out.buf),
+        ],
         grid(ctx, (rows.len() * row_len) as u64)?,
     )?;
     Ok(out)

@@ -129,10 +129,7 @@ impl Kernel {
                     v_per_thread: 4,
                 },
             ],
-            Kernel::DeltaRule => vec![
-                Spec::DeltaRule { k_dim: 8 },
-                Spec::DeltaRule { k_dim: 128 },
-            ],
+            Kernel::DeltaRule => vec![Spec::DeltaRule { k_dim: 8 }, Spec::DeltaRule { k_dim: 128 }],
             _ => vec![Spec::None],
         }
     }
@@ -338,7 +335,9 @@ impl WgpuContext {
         if bytes == 0 {
             return Ok(());
         }
-        self.record(|enc| enc.copy_buffer_to_buffer(src.raw(), src_offset, dst.raw(), dst_offset, bytes))?;
+        self.record(|enc| {
+            enc.copy_buffer_to_buffer(src.raw(), src_offset, dst.raw(), dst_offset, bytes)
+        })?;
         Counters::bump(&self.counters.copies);
         Ok(())
     }
@@ -390,7 +389,10 @@ mod tests {
     fn a_broken_shader_is_an_error_naming_it() {
         let src = source(Kernel::Binary, Spec::None).replace("a[i] * bv", "a[i] * undefined_name");
         let e = validate("binary", &src).unwrap_err();
-        assert!(e.contains("kernel binary") && e.contains("undefined_name"), "{e}");
+        assert!(
+            e.contains("kernel binary") && e.contains("undefined_name"),
+            "{e}"
+        );
     }
 
     /// Through a real device: the error names the kernel and the adapter and hints at the CPU
@@ -401,7 +403,10 @@ mod tests {
             panic!("this test needs a wgpu adapter ({e}); apt-get install -y mesa-vulkan-drivers libvulkan1")
         });
         let src = source(Kernel::Binary, Spec::None).replace("a[i] * bv", "a[i] * undefined_name");
-        let e = ctx.compile_for_test("binary", &src).unwrap_err().to_string();
+        let e = ctx
+            .compile_for_test("binary", &src)
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains("kernel binary") && e.contains("wgpu:0") && e.contains("--device cpu"),
             "{e}"

@@ -56,8 +56,7 @@ pub fn adapters_report() -> Vec<AdapterReport> {
                 max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size,
                 max_buffer_size: limits.max_buffer_size,
                 max_compute_workgroup_storage_size: limits.max_compute_workgroup_storage_size,
-                max_compute_invocations_per_workgroup: limits
-                    .max_compute_invocations_per_workgroup,
+                max_compute_invocations_per_workgroup: limits.max_compute_invocations_per_workgroup,
                 max_compute_workgroups_per_dimension: limits.max_compute_workgroups_per_dimension,
             }
         })

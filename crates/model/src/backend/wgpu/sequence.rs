@@ -87,7 +87,12 @@ pub(super) fn gated_delta_rule(
             d.k_dim
         )));
     }
-    let out = WgpuStorage::output(ctx, "gated_delta_rule", d.len * d.v_heads * d.v_dim, DType::F32)?;
+    let out = WgpuStorage::output(
+        ctx,
+        "gated_delta_rule",
+        d.len * d.v_heads * d.v_dim,
+        DType::F32,
+    )?;
     let new_state = WgpuStorage::output(
         ctx,
         "gated_delta_rule state",
