@@ -44,7 +44,8 @@ pub(crate) enum WeightFormat {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub(crate) enum Spec {
     None,
-    Gemm(WeightFormat),
+    /// B's storage, and whether A is read as vec4 (K a multiple of 4).
+    Gemm(WeightFormat, bool),
     /// Workgroup copy of q sized for head dims up to `head_dim_max`; `v_per_thread` = ⌈dv/64⌉.
     Attention {
         head_dim_max: u32,
@@ -114,11 +115,10 @@ impl Kernel {
     #[cfg(test)]
     pub(crate) fn test_specs(self) -> Vec<Spec> {
         match self {
-            Kernel::Gemm => vec![
-                Spec::Gemm(WeightFormat::F32),
-                Spec::Gemm(WeightFormat::Bf16),
-                Spec::Gemm(WeightFormat::F16),
-            ],
+            Kernel::Gemm => [WeightFormat::F32, WeightFormat::Bf16, WeightFormat::F16]
+                .into_iter()
+                .flat_map(|f| [Spec::Gemm(f, false), Spec::Gemm(f, true)])
+                .collect(),
             Kernel::Attention => vec![
                 Spec::Attention {
                     head_dim_max: 64,
@@ -139,7 +139,7 @@ impl Kernel {
 pub(crate) fn source(kernel: Kernel, spec: Spec) -> String {
     let header = match spec {
         Spec::None => String::new(),
-        Spec::Gemm(_) => String::new(),
+        Spec::Gemm(..) => String::new(),
         Spec::Attention {
             head_dim_max,
             v_per_thread,
@@ -149,7 +149,12 @@ pub(crate) fn source(kernel: Kernel, spec: Spec) -> String {
         Spec::DeltaRule { k_dim } => format!("const K_DIM: u32 = {k_dim}u;\n"),
     };
     let mut src = header + kernel.file();
-    if let Spec::Gemm(format) = spec {
+    if let Spec::Gemm(format, a_vec4) = spec {
+        src.push_str(if a_vec4 {
+            include_str!("kernels/gemm_a_vec4.wgsl")
+        } else {
+            include_str!("kernels/gemm_a_scalar.wgsl")
+        });
         src.push_str(match format {
             WeightFormat::F32 => include_str!("kernels/load_f32.wgsl"),
             WeightFormat::Bf16 => include_str!("kernels/load_bf16.wgsl"),
@@ -357,7 +362,7 @@ impl WgpuContext {
 fn spec_suffix(spec: Spec) -> String {
     match spec {
         Spec::None => String::new(),
-        Spec::Gemm(f) => format!("[{f:?}]"),
+        Spec::Gemm(f, a_vec4) => format!("[{f:?}{}]", if a_vec4 { ", vec4 A" } else { "" }),
         Spec::Attention {
             head_dim_max,
             v_per_thread,

@@ -6,21 +6,13 @@
 // b_base within the bound window. p = [m, n_total, k, a_batch_stride, b_batch_stride, transposed,
 // has bias, n_offset, n_count, b_base].
 @group(0) @binding(0) var<storage, read> p: array<u32>;
-@group(0) @binding(1) var<storage, read> a: array<f32>;
 @group(0) @binding(2) var<storage, read> b: array<u32>;
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 @group(0) @binding(4) var<storage, read_write> c: array<f32>;
 
-// load_b(i): element i of B as f32 (from the dtype snippet prepended to this file).
-
-fn a_row4(base: u32, kk: u32, k: u32) -> vec4<f32> {
-    // Reads past the row end (k not a multiple of 4) give 0 so they add nothing.
-    return vec4<f32>(
-        select(0.0, a[base + kk], kk < k),
-        select(0.0, a[base + kk + 1u], kk + 1u < k),
-        select(0.0, a[base + kk + 2u], kk + 2u < k),
-        select(0.0, a[base + kk + 3u], kk + 3u < k));
-}
+// From the snippets appended to this file: the binding of A (1) with a_row4(base, kk, k), the
+// four A values of a row at kk.. as a vec4 (one vector load where K is a multiple of 4), and
+// load_b(i), element i of B as f32.
 
 fn b_at(idx: u32, valid: bool) -> f32 {
     return select(0.0, load_b(idx), valid);
