@@ -142,7 +142,7 @@ impl WgpuStorage {
         })
     }
 
-    fn from_cpu(&self, cpu: crate::backend::cpu::CpuStorage) -> Result<WgpuStorage> {
+    fn uploaded(&self, cpu: crate::backend::cpu::CpuStorage) -> Result<WgpuStorage> {
         use crate::backend::cpu::CpuStorage;
         let ordinal = self.ctx().ordinal;
         match cpu {

@@ -131,7 +131,7 @@ const MAX_RANK: usize = 8;
 
 pub(super) fn permute(x: &WgpuStorage, dims: &[usize], perm: &[usize]) -> Result<WgpuStorage> {
     let Some(w) = words(x.dtype) else {
-        return x.from_cpu(x.to_cpu()?.permute(dims, perm)?);
+        return x.uploaded(x.to_cpu()?.permute(dims, perm)?);
     };
     // An i64 element is two words: one more, innermost, axis that stays in place.
     let mut dims = dims.to_vec();
@@ -212,7 +212,7 @@ pub(super) fn narrow_last(
     len: usize,
 ) -> Result<WgpuStorage> {
     let Some(w) = words(x.dtype) else {
-        return x.from_cpu(x.to_cpu()?.narrow_last(row_len, start, len)?);
+        return x.uploaded(x.to_cpu()?.narrow_last(row_len, start, len)?);
     };
     let rows = x.len.checked_div(row_len).unwrap_or(0);
     let ctx = x.ctx();
