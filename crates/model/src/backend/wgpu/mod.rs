@@ -8,7 +8,7 @@
 //! stay on the device; a weight larger than one storage binding is bound window by window.
 //!
 //! Parity with the CPU backend is tested op by op (`tests/kernels.rs`) and on the whole policy
-//! forward (`tests/wgpu_policy.rs`).
+//! forward and Qwen3.5 logits (`tests/wgpu_parity.rs`); bad inputs in `tests/wgpu_bad_input.rs`.
 
 mod attention;
 mod context;
