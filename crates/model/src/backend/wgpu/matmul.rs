@@ -82,7 +82,7 @@ pub(super) fn matmul(
         let b_batch_stride = if d.rhs_shared { 0 } else { d.k * d.n };
         ctx.dispatch(
             Kernel::Gemm,
-            Spec::Gemm(format, d.k % 4 == 0),
+            Spec::Gemm(format, d.k.is_multiple_of(4)),
             &[
                 word(d.m)?,
                 word(d.n)?,
