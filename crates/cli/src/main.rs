@@ -38,8 +38,9 @@ enum Command {
     /// Replay recorded MCAP episodes through a policy: predicted vs recorded actions as MCAP
     /// channels, metrics and a plot. Without arguments, the bundled demo.
     Infer(commands::infer::Args),
-    /// What this machine gives the runtime: the GEMM kernels each precision gets on this CPU
-    /// (AMX-BF16, AVX-512-BF16, AVX-512, AVX2, scalar) and why.
+    /// What this machine and build can run on: the GEMM kernels each precision gets on this CPU
+    /// (AMX-BF16, AVX-512-BF16, AVX-512, AVX2, scalar) and why, GPU adapters (features, limits, a
+    /// smoke test) and the device each command uses.
     Doctor(commands::doctor::Args),
 }
 
