@@ -226,6 +226,8 @@ impl Storage {
     pub(crate) fn prepare_linear_weight_bf16(&self, n: usize, k: usize) -> Result<Option<Storage>> {
         match self {
             Storage::Cpu(s) => Ok(s.prepare_linear_weight_bf16(n, k)?.map(Storage::Cpu)),
+            #[cfg(feature = "wgpu")]
+            Storage::Wgpu(s) => Ok(s.prepare_linear_weight_bf16(n, k)?.map(Storage::Wgpu)),
             Storage::Absent(_) => Ok(None),
         }
     }
