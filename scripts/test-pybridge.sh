@@ -11,12 +11,15 @@ profile="${INTERNVLA_PIP_PROFILE:-dev}"
 python3 -m venv --clear "$venv"
 net=(--retries 10 --timeout 60)
 "$venv/bin/python" -m pip install -q "${net[@]}" --upgrade pip
-"$venv/bin/python" -m pip install -q "${net[@]}" --resume-retries 20 numpy==2.4.6 pytest==9.2.0 pillow==13.0.0
+"$venv/bin/python" -m pip install -q "${net[@]}" --resume-retries 20 numpy==2.4.6 pytest==9.2.0 pillow==13.0.0 iceoryx2==0.10.0
 MATURIN_PEP517_ARGS="--profile $profile" "$venv/bin/python" -m pip install -q "$root/crates/pybridge"
 # The reference environment gets the same module, for `python -m internvla_training validate`.
 if [ -x "${INTERNVLA_PYTHON:-}" ]; then
   MATURIN_PEP517_ARGS="--profile $profile" "$INTERNVLA_PYTHON" -m pip install -q "$root/crates/pybridge"
 fi
+# The service tests run `internvla serve`: the CLI `cargo test --workspace` built.
+export INTERNVLA_BIN="${INTERNVLA_BIN:-$root/target/debug/internvla}"
+[ -x "$INTERNVLA_BIN" ] || cargo build -p internvla-cli --locked
 cd "$(mktemp -d)"
 "$venv/bin/python" -c "import internvla, sys; assert 'site-packages' in internvla.__file__, internvla.__file__; print('internvla', internvla.__version__, 'from', internvla.__file__)"
 "$venv/bin/python" -m pytest "$root/crates/pybridge/tests" -q

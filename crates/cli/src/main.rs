@@ -38,6 +38,8 @@ enum Command {
     /// Replay recorded MCAP episodes through a policy: predicted vs recorded actions as MCAP
     /// channels, metrics and a plot. Without arguments, the bundled demo.
     Infer(commands::infer::Args),
+    /// The zero-copy action service over iceoryx2 shared memory (docs/service.md).
+    Serve(commands::serve::Args),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -49,6 +51,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Fast(a) => commands::fast::run(a),
         Command::Embodiment(a) => commands::embodiment::run(a),
         Command::Infer(a) => commands::infer::run(a),
+        Command::Serve(a) => commands::serve::run(a),
     }
 }
 

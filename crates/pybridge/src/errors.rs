@@ -20,6 +20,12 @@ pub enum Kind {
     NotFound,
     /// Anything the model itself refused while running.
     Model,
+    /// The action service: no such service, incompatible types, transport failures.
+    Service,
+    /// The action service did not reply within the client's deadline (also a `TimeoutError`).
+    Timeout,
+    /// The follower refused a chunk or has no action for a time (also a `LookupError`).
+    Follower,
 }
 
 impl Kind {
@@ -30,6 +36,9 @@ impl Kind {
             Kind::Bundle => "BundleError",
             Kind::NotFound => "AssetNotFoundError",
             Kind::Model => "ModelError",
+            Kind::Service => "ServiceError",
+            Kind::Timeout => "ServiceTimeoutError",
+            Kind::Follower => "FollowerError",
         }
     }
 }
@@ -70,6 +79,10 @@ fn kind_of(e: &RuntimeError) -> Kind {
             Kind::NotFound
         }
         RuntimeError::Episode { .. } => Kind::Input,
+        RuntimeError::ServiceReply { status: 4, .. } => Kind::Input,
+        RuntimeError::ServiceReply { .. } | RuntimeError::Service { .. } => Kind::Service,
+        RuntimeError::ServiceTimeout { .. } => Kind::Timeout,
+        RuntimeError::Safety { .. } => Kind::Bundle,
         RuntimeError::Io { .. }
         | RuntimeError::Bundle { .. }
         | RuntimeError::Embodiment { .. }

@@ -2,6 +2,7 @@
 //! `internvla` (python/internvla) re-exports these classes and defines the exception types.
 //!
 //! - [`policy`]: `Policy` (load, infer, prepare, taps) and `ActionChunk`
+//! - [`service`]: `ServiceClient` (infer, publish, latest) and `Follower`
 //! - [`text`]: `Qwen35` logits, `PromptBuilder`, `state_bins`, `FastTokenizer`
 //! - [`arrays`]: numpy arguments checked and read once, errors naming the argument
 //! - [`errors`]: Rust errors → `internvla.Error` subclasses carrying the Rust message
@@ -12,6 +13,7 @@
 mod arrays;
 mod errors;
 mod policy;
+mod service;
 mod text;
 
 use pyo3::prelude::*;
@@ -25,6 +27,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_class::<policy::Policy>()?;
     m.add_class::<policy::ActionChunk>()?;
+    m.add_class::<service::ServiceClient>()?;
+    m.add_class::<service::Follower>()?;
     m.add_class::<text::Qwen35>()?;
     m.add_class::<text::PromptBuilder>()?;
     m.add_class::<text::FastTokenizer>()?;

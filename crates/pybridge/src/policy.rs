@@ -24,17 +24,19 @@ pub struct Policy {
     bundle_dir: PathBuf,
 }
 
-/// One action chunk: `actions` [horizon, D] float32 in the robot's space (post-processed),
-/// `actions_model` [horizon, 32] normalized model output, `header` a dict (sequence,
-/// observation_stamp_ns, dt, horizon, bundle_hash, timings_ms, warnings).
+/// One action chunk: `actions` [horizon, D] float32 in the robot's space (post-processed and
+/// gated; [0, D] when the status is stale or rejected), `actions_model` [horizon, 32]
+/// normalized model output, `header` a dict (sequence, observation_stamp_ns, dt, horizon,
+/// bundle_hash, timings_ms, clipped, warnings, status, violations, end_effector; a service reply
+/// adds request_id, t0_ns, t_ready_ns, dt_ns, transport_only).
 #[pyclass(frozen, module = "internvla")]
 pub struct ActionChunk {
     #[pyo3(get)]
-    actions: Py<PyAny>,
+    pub(crate) actions: Py<PyAny>,
     #[pyo3(get)]
-    actions_model: Py<PyAny>,
+    pub(crate) actions_model: Py<PyAny>,
     #[pyo3(get)]
-    header: Py<PyAny>,
+    pub(crate) header: Py<PyAny>,
 }
 
 #[pymethods]
@@ -61,7 +63,7 @@ fn option(what: &str, value: &str, known: &[&str]) -> PyResult<usize> {
 }
 
 /// The observation of one call: images by camera name, raw state, task.
-fn observation(
+pub(crate) fn observation(
     images: &Bound<'_, PyAny>,
     state: &Bound<'_, PyAny>,
     task: &Bound<'_, PyAny>,
@@ -92,8 +94,8 @@ fn observation(
     })
 }
 
-fn noise_arg(
-    policy: &RtPolicy,
+pub(crate) fn noise_shape_arg(
+    want: [usize; 2],
     noise: Option<&Bound<'_, PyAny>>,
     seed: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<Option<Noise>> {
@@ -101,7 +103,6 @@ fn noise_arg(
         (Some(_), Some(_)) => Err(raise(Kind::Input, "give noise or seed, not both")),
         (Some(n), None) => {
             let (shape, values) = float_array(n, "noise", 2)?;
-            let want = [policy.horizon(), policy.model_action_dim()];
             if shape != want {
                 return Err(raise(
                     Kind::Input,
@@ -120,39 +121,70 @@ fn tensor_to_numpy<'py>(py: Python<'py>, t: &Tensor) -> PyResult<Bound<'py, PyAn
     to_numpy_f32(py, data, t.dims())
 }
 
+/// A runtime chunk as the Python `ActionChunk`; the header dict is built here, not through JSON
+/// (that cost ~0.2 ms a call). `extra` adds what only a service reply carries.
+pub(crate) fn chunk_to_py(
+    py: Python<'_>,
+    chunk: internvla_runtime::ActionChunk,
+    extra: Option<&Bound<'_, PyDict>>,
+) -> PyResult<ActionChunk> {
+    let h = &chunk.header;
+    let header = PyDict::new(py);
+    header.set_item("sequence", h.sequence)?;
+    header.set_item("observation_stamp_ns", h.observation_stamp_ns)?;
+    header.set_item("dt", h.dt)?;
+    header.set_item("horizon", h.horizon)?;
+    header.set_item("bundle_hash", &h.bundle_hash)?;
+    let timings = PyDict::new(py);
+    for (stage, ms) in &h.timings_ms {
+        timings.set_item(stage, ms)?;
+    }
+    header.set_item("timings_ms", timings)?;
+    header.set_item("clipped", h.clipped)?;
+    header.set_item("warnings", &h.warnings)?;
+    header.set_item("status", h.status.as_str())?;
+    let violations = PyDict::new(py);
+    for (gate, n) in internvla_runtime::Violations::NAMES
+        .iter()
+        .zip(h.violations.to_array())
+    {
+        violations.set_item(gate, n)?;
+    }
+    header.set_item("violations", violations)?;
+    header.set_item("end_effector", h.end_effector.map(|p| p.to_vec()))?;
+    if let Some(extra) = extra {
+        header.update(extra.as_mapping())?;
+    }
+    // Stale and rejected chunks carry no actions: [0, D].
+    let rows = chunk.actions.len() / chunk.action_dim.max(1);
+    let model_rows = chunk.actions_model.len() / chunk.model_action_dim.max(1);
+    Ok(ActionChunk {
+        actions: to_numpy_f32(py, chunk.actions, &[rows, chunk.action_dim])?.unbind(),
+        actions_model: to_numpy_f32(
+            py,
+            chunk.actions_model,
+            &[model_rows, chunk.model_action_dim],
+        )?
+        .unbind(),
+        header: header.into_any().unbind(),
+    })
+}
+
+fn noise_arg(
+    policy: &RtPolicy,
+    noise: Option<&Bound<'_, PyAny>>,
+    seed: Option<&Bound<'_, PyAny>>,
+) -> PyResult<Option<Noise>> {
+    noise_shape_arg([policy.horizon(), policy.model_action_dim()], noise, seed)
+}
+
 impl Policy {
-    /// The chunk as Python objects; the header dict is built here, not through JSON (that cost
-    /// ~0.2 ms a call).
     fn chunk(
         &self,
         py: Python<'_>,
         chunk: internvla_runtime::ActionChunk,
     ) -> PyResult<ActionChunk> {
-        let h = &chunk.header;
-        let header = PyDict::new(py);
-        header.set_item("sequence", h.sequence)?;
-        header.set_item("observation_stamp_ns", h.observation_stamp_ns)?;
-        header.set_item("dt", h.dt)?;
-        header.set_item("horizon", h.horizon)?;
-        header.set_item("bundle_hash", &h.bundle_hash)?;
-        let timings = PyDict::new(py);
-        for (stage, ms) in &h.timings_ms {
-            timings.set_item(stage, ms)?;
-        }
-        header.set_item("timings_ms", timings)?;
-        header.set_item("clipped", h.clipped)?;
-        header.set_item("warnings", &h.warnings)?;
-        let horizon = h.horizon;
-        Ok(ActionChunk {
-            actions: to_numpy_f32(py, chunk.actions, &[horizon, chunk.action_dim])?.unbind(),
-            actions_model: to_numpy_f32(
-                py,
-                chunk.actions_model,
-                &[horizon, chunk.model_action_dim],
-            )?
-            .unbind(),
-            header: header.into_any().unbind(),
-        })
+        chunk_to_py(py, chunk, None)
     }
 }
 
@@ -163,7 +195,7 @@ impl Policy {
     /// matrices, f32 compute); schedule: "accumulated" or "exact"; foresight: "cached" or
     /// "recompute"; device: "cpu" or "wgpu".
     #[staticmethod]
-    #[pyo3(signature = (bundle, *, vlm=None, embodiment=None, precision="f32", schedule="accumulated", foresight="cached", device="cpu"))]
+    #[pyo3(signature = (bundle, *, vlm=None, embodiment=None, precision="f32", schedule="accumulated", foresight="cached", device="cpu", urdf=None))]
     #[allow(clippy::too_many_arguments)]
     fn load(
         py: Python<'_>,
@@ -174,6 +206,7 @@ impl Policy {
         schedule: &str,
         foresight: &str,
         device: &str,
+        urdf: Option<PathBuf>,
     ) -> PyResult<Policy> {
         let dtype = [WeightDTypePolicy::F32, WeightDTypePolicy::KeepBf16Matrices]
             [option("precision", precision, &["f32", "bf16"])?];
@@ -202,6 +235,7 @@ impl Policy {
                     },
                     embodiment,
                     control_hz: None,
+                    urdf,
                 };
                 RtPolicy::load(&bundle, options)
             })

@@ -57,6 +57,41 @@ pub enum RuntimeError {
     /// stats.json lacks a robot or feature key.
     #[error("stats.json: {0}")]
     Stats(String),
+    /// A `[safety]` table or URDF that cannot be used (names the file and joint or link).
+    #[error("safety {origin}: {msg}")]
+    Safety {
+        /// The embodiment or URDF file.
+        origin: String,
+        /// What is wrong.
+        msg: String,
+    },
+    /// The action service: a transport error, a bad request or reply, a timeout.
+    #[error("service {name}: {msg}")]
+    Service {
+        /// The service name.
+        name: String,
+        /// What happened.
+        msg: String,
+    },
+    /// The service answered with an error reply: status 4 (the request was malformed: sizes,
+    /// dimensions, garbage) or 5 (the policy failed on it).
+    #[error("service {name}: {msg} (status {status})")]
+    ServiceReply {
+        /// The service name.
+        name: String,
+        /// The reply's status code.
+        status: u32,
+        /// The reply's message.
+        msg: String,
+    },
+    /// No reply within the client's deadline: the runtime is stalled or gone.
+    #[error("service {name}: no reply within {ms} ms: the runtime is stalled or gone (deadline exceeded)")]
+    ServiceTimeout {
+        /// The service name.
+        name: String,
+        /// The deadline.
+        ms: u128,
+    },
     /// An observation that cannot be used (state width, NaN, cameras, control mode).
     #[error("observation: {0}")]
     Observation(String),

@@ -11,6 +11,8 @@ pub mod error;
 pub mod normalize;
 pub mod observation;
 pub mod policy;
+pub mod safety;
+pub mod service;
 pub mod state_action_map;
 pub mod stats;
 
@@ -20,5 +22,6 @@ pub use error::{Result, RuntimeError};
 pub use normalize::{NormalizationMode, Normalizer};
 pub use observation::{ActionChunk, ChunkHeader, Noise, Observation};
 pub use policy::{Policy, PolicyOptions};
+pub use safety::{ChunkStatus, SafetyGates, Violations};
 pub use state_action_map::StateActionMap;
 pub use stats::Stats;

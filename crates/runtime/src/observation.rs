@@ -45,8 +45,17 @@ pub struct ChunkHeader {
     pub timings_ms: BTreeMap<String, f64>,
     /// Action values the stats range or the gripper range clipped.
     pub clipped: usize,
-    /// What the caller should know about this chunk (a camera the embodiment lists was missing).
+    /// What the caller should know about this chunk (a camera the embodiment lists was missing,
+    /// why the gates rejected it).
     pub warnings: Vec<String>,
+    /// ok, clipped, stale or rejected ([`crate::safety`]); stale and rejected chunks carry no
+    /// actions.
+    pub status: crate::safety::ChunkStatus,
+    /// Safety-gate violations per gate.
+    pub violations: crate::safety::Violations,
+    /// End-effector position of action 0 in the robot's base frame (FK of the URDF chain in
+    /// joint mode, the action's x, y, z in end-effector mode), when the gates can compute it.
+    pub end_effector: Option<[f64; 3]>,
 }
 
 /// One action chunk: raw actions [horizon × action_dim] plus the model-space chunk.

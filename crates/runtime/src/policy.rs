@@ -8,17 +8,22 @@
 //! 2. model: [`A15Policy::prepare`] (patches, prompt ids, layout, positions) and
 //!    [`A15Policy::sample`] (vision, prefix, expert, Euler steps) → normalized chunk [50, 32]
 //! 3. here: un-reorder, unnormalize, delta → absolute, clip → raw actions [50, D], header
+//! 4. here: the safety gates of the embodiment's `[safety]` table ([`crate::safety`]): NaN,
+//!    URDF joint limits, maximum step, workspace box (FK), observation staleness; a rejected or
+//!    stale chunk carries no actions, and every violation is counted in the header
 
 use crate::bundle::Bundle;
 use crate::embodiment::Embodiment;
 use crate::error::{Result, RuntimeError};
 use crate::observation::{ActionChunk, ChunkHeader, Noise, Observation};
+use crate::safety::{ChunkStatus, SafetyGates, Violations};
 use crate::state_action_map::StateActionMap;
 use internvla_model::policy::{
     seeded_noise, A15Options, A15Policy, PolicyInputs, SamplerOptions, Taps, View, MAX_VIEWS,
 };
 use internvla_model::Tensor;
 use std::collections::{BTreeMap, BTreeSet};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
@@ -34,6 +39,8 @@ pub struct PolicyOptions {
     pub embodiment: Option<Embodiment>,
     /// Control rate of the robot (Hz), for the chunk header's dt.
     pub control_hz: Option<f64>,
+    /// The robot's URDF for the safety gates; overrides the embodiment's `safety.urdf`.
+    pub urdf: Option<PathBuf>,
 }
 
 /// A loaded policy: the model and the embodiment's numeric map.
@@ -41,6 +48,7 @@ pub struct Policy {
     model: A15Policy,
     map: StateActionMap,
     options: PolicyOptions,
+    gates: SafetyGates,
     bundle_hash: String,
     sequence: AtomicU64,
     /// Warnings already printed, so a camera missing from every frame is said once.
@@ -70,9 +78,38 @@ impl Policy {
             cfg.max_state_dim,
             cfg.max_action_dim,
         )?;
+        let gates = Self::gates_of(&map, &options)?;
         let (model, _report) =
             A15Policy::load(cfg.clone(), &bundle.vlm, &bundle.weights, options.model)?;
-        Ok(Policy::from_model(model, map, options, bundle.hash.clone()))
+        Ok(Policy::from_model(model, map, options, bundle.hash.clone()).with_gates(gates))
+    }
+
+    /// The safety gates of the map's embodiment (`[safety]`), the options' URDF first.
+    pub fn gates_of(map: &StateActionMap, options: &PolicyOptions) -> Result<SafetyGates> {
+        let emb = &map.embodiment;
+        match (&emb.safety, &options.urdf) {
+            (None, None) => Ok(SafetyGates::nonfinite_only(map.action_dim)),
+            (config, urdf) => SafetyGates::new(
+                &config.clone().unwrap_or_default(),
+                urdf.as_deref(),
+                map.action_dim,
+                emb.control_mode,
+                options.control_hz,
+                &emb.name,
+            ),
+        }
+    }
+
+    /// Replaces the safety gates (a policy made by [`Policy::from_model`] has only the
+    /// non-finite gate).
+    pub fn with_gates(mut self, gates: SafetyGates) -> Self {
+        self.gates = gates;
+        self
+    }
+
+    /// The safety gates in use.
+    pub fn gates(&self) -> &SafetyGates {
+        &self.gates
     }
 
     /// A policy from a loaded model and a numeric map (synthetic weights at real shapes for
@@ -83,10 +120,12 @@ impl Policy {
         options: PolicyOptions,
         bundle_hash: String,
     ) -> Self {
+        let gates = SafetyGates::nonfinite_only(map.action_dim);
         Policy {
             model,
             map,
             options,
+            gates,
             bundle_hash,
             sequence: AtomicU64::new(0),
             warned: Mutex::new(BTreeSet::new()),
@@ -132,6 +171,11 @@ impl Policy {
     pub fn infer(&self, obs: &Observation) -> Result<ActionChunk> {
         let seq = self.sequence.load(Ordering::Relaxed);
         self.infer_with(obs, &Noise::Seed(seq))
+    }
+
+    /// The sequence number the next chunk gets (and, in [`Policy::infer`], its seed).
+    pub fn next_sequence(&self) -> u64 {
+        self.sequence.load(Ordering::Relaxed)
     }
 
     /// The views of an observation in slot order, checked against the embodiment.
@@ -197,7 +241,29 @@ impl Policy {
         noise: &Noise,
         taps: Option<&mut Taps>,
     ) -> Result<ActionChunk> {
+        self.infer_gated(obs, noise, taps, None)
+    }
+
+    /// [`Policy::infer_with`] for a live caller with a clock: `now_ns` (UNIX-epoch ns, the
+    /// clock of the observation's stamp) also arms the staleness gate, before the model runs
+    /// and again when the chunk is done.
+    pub fn infer_at(&self, obs: &Observation, noise: &Noise, now_ns: u64) -> Result<ActionChunk> {
+        self.infer_gated(obs, noise, None, Some(now_ns))
+    }
+
+    fn infer_gated(
+        &self,
+        obs: &Observation,
+        noise: &Noise,
+        taps: Option<&mut Taps>,
+        now_ns: Option<u64>,
+    ) -> Result<ActionChunk> {
         let total = Instant::now();
+        if let Some(age_ms) = self.gates.too_old(obs.stamp_ns, now_ns) {
+            // Checked before anything else: a stale observation is not worth a forward.
+            self.map.check_state(&obs.state)?;
+            return Ok(self.stale_chunk(obs, age_ms, BTreeMap::new()));
+        }
         let device = self.model.device();
         let (chunk, width) = (self.horizon(), self.model_action_dim());
         let noise = match noise {
@@ -230,18 +296,33 @@ impl Policy {
         let actions_model = actions_model.to_vec_f32()?;
         // 3. Back to the robot's space.
         let clock = Instant::now();
-        let (actions, clipped) = self.map.actions_out_counted(&actions_model, &obs.state)?;
+        let (mut actions, clipped) = self.map.actions_out_counted(&actions_model, &obs.state)?;
+        let post_ms = ms(clock);
+        // 4. The safety gates.
+        let clock = Instant::now();
+        let gate = self.gates.apply(&mut actions, &obs.state);
         let mut timings = BTreeMap::from([
             ("preprocess".to_string(), preprocess_ms),
             ("vision".to_string(), stages.vision_ms),
             ("prefix".to_string(), stages.prefix_ms),
             ("foresight".to_string(), stages.foresight_ms),
-            ("post".to_string(), ms(clock)),
+            ("post".to_string(), post_ms),
+            ("safety".to_string(), ms(clock)),
         ]);
         for (k, step) in stages.step_ms.iter().enumerate() {
             timings.insert(format!("step_{k}"), *step);
         }
         timings.insert("total".into(), ms(total));
+        let now_ns = now_ns.map(|t| t + (total.elapsed().as_nanos() as u64));
+        if let Some(age_ms) = self.gates.too_old(obs.stamp_ns, now_ns) {
+            // The observation aged past the limit while the model ran.
+            return Ok(self.stale_chunk(obs, age_ms, timings));
+        }
+        let mut warnings = warnings;
+        warnings.extend(gate.reasons.iter().map(|r| format!("safety: {r}")));
+        if !gate.status.has_actions() {
+            actions.clear();
+        }
         let sequence = self.sequence.fetch_add(1, Ordering::Relaxed);
         Ok(ActionChunk {
             actions,
@@ -251,14 +332,51 @@ impl Policy {
             header: ChunkHeader {
                 sequence,
                 observation_stamp_ns: obs.stamp_ns,
-                dt: self.options.control_hz.map(|hz| 1.0 / hz),
+                dt: self.options.control_hz.map(|hz| 1.0 / hz).or(self.gates.dt()),
                 horizon: chunk,
                 bundle_hash: self.bundle_hash.clone(),
                 timings_ms: timings,
                 clipped,
                 warnings,
+                status: gate.status,
+                violations: gate.violations,
+                end_effector: gate.end_effector,
             },
         })
+    }
+
+    /// A chunk without actions for an observation older than the staleness limit.
+    fn stale_chunk(
+        &self,
+        obs: &Observation,
+        age_ms: f64,
+        timings_ms: BTreeMap<String, f64>,
+    ) -> ActionChunk {
+        let sequence = self.sequence.fetch_add(1, Ordering::Relaxed);
+        ActionChunk {
+            actions: Vec::new(),
+            action_dim: self.map.action_dim,
+            actions_model: Vec::new(),
+            model_action_dim: self.model_action_dim(),
+            header: ChunkHeader {
+                sequence,
+                observation_stamp_ns: obs.stamp_ns,
+                dt: self.options.control_hz.map(|hz| 1.0 / hz).or(self.gates.dt()),
+                horizon: self.horizon(),
+                bundle_hash: self.bundle_hash.clone(),
+                timings_ms,
+                clipped: 0,
+                warnings: vec![format!(
+                    "safety: the observation is {age_ms:.1} ms old, over safety.max_age_ms"
+                )],
+                status: ChunkStatus::Stale,
+                violations: Violations {
+                    staleness: 1,
+                    ..Default::default()
+                },
+                end_effector: None,
+            },
+        }
     }
 
     fn warn_once(&self, warnings: &[String]) {

@@ -84,6 +84,9 @@ pub struct Args {
     /// Control rate (Hz) for the header's dt.
     #[arg(long)]
     pub hz: Option<f64>,
+    /// The robot's URDF for the safety gates (overrides the embodiment's safety.urdf).
+    #[arg(long)]
+    pub urdf: Option<PathBuf>,
     /// Also write the JSON here (atomically).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -140,6 +143,7 @@ pub fn run(args: Args) -> Result<()> {
         },
         embodiment,
         control_hz: args.hz,
+        urdf: args.urdf.clone(),
     };
     let policy = Policy::load(&bundle, options)?;
     let noise = match &args.noise {

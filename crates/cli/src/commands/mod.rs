@@ -6,3 +6,4 @@ pub mod infer;
 pub mod inspect;
 pub mod logits;
 pub mod prompt;
+pub mod serve;

@@ -25,3 +25,17 @@ class AssetNotFoundError(Error, FileNotFoundError):
 
 class ModelError(Error, RuntimeError):
     """The model refused to run for a reason that is not about the arguments."""
+
+
+class ServiceError(Error, RuntimeError):
+    """The action service: no service of that name, a service of another payload type, a
+    transport failure, or the policy failing behind the service."""
+
+
+class ServiceTimeoutError(ServiceError, TimeoutError):
+    """The action service did not reply within the client's ``timeout_ms``: stalled or gone."""
+
+
+class FollowerError(Error, LookupError):
+    """The follower refused a chunk (stale, older than the running one, no actions, no dt) or
+    has no action for the time asked (no chunk yet, past the running chunk's last step)."""

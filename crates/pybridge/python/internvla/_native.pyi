@@ -14,7 +14,9 @@ _FloatArray = npt.ArrayLike
 class ActionChunk:
     """One action chunk: post-processed ``actions`` [horizon, D], normalized ``actions_model``
     [horizon, 32], and the ``header`` dict (sequence, observation_stamp_ns, dt, horizon,
-    bundle_hash, timings_ms, warnings)."""
+    bundle_hash, timings_ms, clipped, warnings, status ("ok" | "clipped" | "stale" | "rejected"),
+    violations per safety gate, end_effector; a service reply adds request_id, t0_ns, t_ready_ns,
+    dt_ns, transport_only). Stale and rejected chunks have ``actions`` of shape [0, D]."""
 
     @property
     def actions(self) -> npt.NDArray[np.float32]: ...
@@ -36,6 +38,7 @@ class Policy:
         schedule: Literal["accumulated", "exact"] = "accumulated",
         foresight: Literal["cached", "recompute"] = "cached",
         device: str = "cpu",
+        urdf: _Path | None = None,
     ) -> Policy: ...
     def infer(
         self,
@@ -126,3 +129,41 @@ def replay(
 ) -> dict[str, Any]:
     """One MCAP episode through a bundle, exactly as `internvla infer`: writes the output MCAP,
     metrics JSON and plot; returns {"out", "metrics_path", "plot_path", "metrics"}."""
+
+
+class ServiceClient:
+    """A connection to ``internvla serve --name NAME`` (iceoryx2 shared memory). Raises
+    ``ServiceError`` when no such service runs or its payload types differ."""
+
+    def __init__(self, name: str, *, timeout_ms: int = 1000) -> None: ...
+    def infer(
+        self,
+        images: Mapping[str, npt.NDArray[np.uint8]],
+        state: _FloatArray,
+        task: str,
+        noise: _FloatArray | None = None,
+        seed: int | None = None,
+        *,
+        stamp_ns: int | None = None,
+    ) -> ActionChunk: ...
+    def publish(
+        self,
+        images: Mapping[str, npt.NDArray[np.uint8]],
+        state: _FloatArray,
+        task: str,
+        noise: _FloatArray | None = None,
+        seed: int | None = None,
+        *,
+        stamp_ns: int | None = None,
+    ) -> int: ...
+    def latest(self, wait_ms: int = 0) -> ActionChunk | None: ...
+    @property
+    def name(self) -> str: ...
+
+class Follower:
+    """One action per control tick: chunk[(now - t0)/dt], elapsed steps skipped, stale/older
+    chunks refused, a linear cross-fade over ``overlap`` steps when a new chunk arrives."""
+
+    def __init__(self, overlap: int = 0, *, max_age_ms: float | None = None) -> None: ...
+    def push(self, chunk: ActionChunk, now_ns: int | None = None) -> None: ...
+    def action(self, now_ns: int) -> npt.NDArray[np.float32]: ...

@@ -92,13 +92,23 @@ pub struct Embodiment {
     /// ([`crate::episode::map`]).
     #[serde(default)]
     pub mcap: Option<crate::episode::McapMap>,
+    /// Safety gates between the model and the robot ([`crate::safety`]).
+    #[serde(default)]
+    pub safety: Option<crate::safety::SafetyConfig>,
 }
 
 impl Embodiment {
     /// Reads and checks an embodiment TOML file.
     pub fn from_path(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| RuntimeError::io(path, e))?;
-        Self::from_toml(&text, &path.display().to_string())
+        let mut e = Self::from_toml(&text, &path.display().to_string())?;
+        // A relative URDF path is the embodiment file's neighbour, wherever it is run from.
+        if let Some(urdf) = e.safety.as_mut().and_then(|s| s.urdf.as_mut()) {
+            if urdf.is_relative() {
+                *urdf = path.parent().unwrap_or(Path::new(".")).join(&*urdf);
+            }
+        }
+        Ok(e)
     }
 
     /// Parses and checks TOML text; `origin` names it in errors.
