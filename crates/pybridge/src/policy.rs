@@ -193,7 +193,8 @@ impl Policy {
     /// Loads a policy bundle (config.json, model.safetensors, stats.json, VLM assets in `vlm/` or
     /// `vlm=`, embodiment.toml or `embodiment=`). precision: "f32" or "bf16" (bf16-stored
     /// matrices, f32 compute); schedule: "accumulated" or "exact"; foresight: "cached" or
-    /// "recompute"; device: "cpu" or "wgpu".
+    /// "recompute"; device: "cpu" or "wgpu"; urdf: the robot's URDF for the safety gates
+    /// (overrides the embodiment's `safety.urdf`).
     #[staticmethod]
     #[pyo3(signature = (bundle, *, vlm=None, embodiment=None, precision="f32", schedule="accumulated", foresight="cached", device="cpu", urdf=None))]
     #[allow(clippy::too_many_arguments)]

@@ -69,7 +69,12 @@ impl ServiceClient {
         seed: Option<&Bound<'_, PyAny>>,
         stamp_ns: Option<u64>,
     ) -> PyResult<ActionChunk> {
-        let obs = observation(images, state, task, Some(stamp_ns.unwrap_or_else(service::now_ns)))?;
+        let obs = observation(
+            images,
+            state,
+            task,
+            Some(stamp_ns.unwrap_or_else(service::now_ns)),
+        )?;
         let noise = noise_of(noise, seed)?;
         let chunk = py
             .detach(|| self.inner.infer(&obs, noise.as_ref()))
@@ -91,7 +96,12 @@ impl ServiceClient {
         seed: Option<&Bound<'_, PyAny>>,
         stamp_ns: Option<u64>,
     ) -> PyResult<u64> {
-        let obs = observation(images, state, task, Some(stamp_ns.unwrap_or_else(service::now_ns)))?;
+        let obs = observation(
+            images,
+            state,
+            task,
+            Some(stamp_ns.unwrap_or_else(service::now_ns)),
+        )?;
         let noise = noise_of(noise, seed)?;
         py.detach(|| self.inner.publish(&obs, noise.as_ref()))
             .map_err(runtime)
@@ -142,7 +152,10 @@ impl Follower {
             return Err(raise(Kind::Input, "max_age_ms must be a number ≥ 0"));
         }
         Ok(Follower {
-            inner: Mutex::new(RtFollower::new(overlap, max_age_ms.map(|m| (m * 1e6) as u64))),
+            inner: Mutex::new(RtFollower::new(
+                overlap,
+                max_age_ms.map(|m| (m * 1e6) as u64),
+            )),
         })
     }
 
@@ -155,12 +168,20 @@ impl Follower {
         let t0 = match header_u64(&header, "t0_ns")? {
             Some(t) if t > 0 => t,
             _ => header_u64(&header, "observation_stamp_ns")?.ok_or_else(|| {
-                raise(Kind::Follower, "chunk refused: its header has no observation stamp (t0)")
+                raise(
+                    Kind::Follower,
+                    "chunk refused: its header has no observation stamp (t0)",
+                )
             })?,
         };
         let dt: Option<f64> = header.get_item("dt")?.and_then(|v| v.extract().ok());
         let (_, actions) = float_array(chunk.actions.bind(py), "chunk.actions", 2)?;
-        let dim: usize = chunk.actions.bind(py).getattr("shape")?.get_item(1)?.extract()?;
+        let dim: usize = chunk
+            .actions
+            .bind(py)
+            .getattr("shape")?
+            .get_item(1)?
+            .extract()?;
         let plan = Plan {
             t0_ns: t0,
             dt_ns: dt.map_or(0, |d| (d * 1e9).round() as u64),

@@ -189,17 +189,19 @@ def test_a_client_killed_mid_request_does_not_stop_the_service(internvla, served
 def test_restart_cleans_a_dead_services_leftovers(internvla):
     name = unique_name("restart")
     first = Serve(name, "--bundle", str(BUNDLE), "--transport-only")
-    client = internvla.ServiceClient(name, timeout_ms=5000)
+    client = internvla.ServiceClient(name, timeout_ms=1000)
     client.infer({"image": np.zeros((4, 4, 3), np.uint8)}, [0.0] * 7, "t")
     first.kill()  # SIGKILL: no cleanup of its own
     assert dead_nodes(name) == [f"internvla-serve:{name}"]
     with pytest.raises(internvla.ServiceError):  # a timeout, or "stopped before it replied"
         client.infer({"image": np.zeros((4, 4, 3), np.uint8)}, [0.0] * 7, "t")
-    with Serve(name, "--bundle", str(BUNDLE), "--transport-only") as second:
+    second = Serve(name, "--bundle", str(BUNDLE), "--transport-only")
+    try:
         assert dead_nodes(name) == []
         fresh = internvla.ServiceClient(name, timeout_ms=5000)
         assert fresh.infer({"image": np.zeros((4, 4, 3), np.uint8)}, [0.0] * 7, "t").header["transport_only"]
-    rc, err = second.stop()
+    finally:
+        rc, err = second.stop()
     assert rc == 0, err
     assert "cleaned the leftovers" in err and "stopped" in err
 

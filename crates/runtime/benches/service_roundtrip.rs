@@ -12,7 +12,9 @@
 //! Prints p50/p99 per run and the best-of-R p50 ratio.
 
 use internvla_model::policy::RgbImage;
-use internvla_runtime::service::{encode_observation, Backend, Server, ServerOptions, ServiceClient};
+use internvla_runtime::service::{
+    encode_observation, Backend, Server, ServerOptions, ServiceClient,
+};
 use internvla_runtime::{Bundle, Noise, Observation, Policy, PolicyOptions};
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
@@ -45,7 +47,9 @@ fn summary(mut us: Vec<f64>) -> (f64, f64) {
 fn observation() -> Observation {
     let (h, w) = (224, 224);
     let view = |seed: u8| {
-        let data = (0..h * w * 3).map(|i| (i as u8).wrapping_mul(seed)).collect();
+        let data = (0..h * w * 3)
+            .map(|i| (i as u8).wrapping_mul(seed))
+            .collect();
         RgbImage::new("image", h, w, data).unwrap()
     };
     Observation {
@@ -71,7 +75,9 @@ fn iceoryx2_round_trips(obs: &Observation, iters: usize) -> Vec<f64> {
                 dim: 32,
                 model_dim: 0,
             };
-            server.run(&backend, &|| !stop.load(Ordering::Relaxed)).unwrap();
+            server
+                .run(&backend, &|| !stop.load(Ordering::Relaxed))
+                .unwrap();
         });
         rx.recv().unwrap();
         let client = ServiceClient::connect(&name, Duration::from_secs(5)).unwrap();
@@ -115,7 +121,8 @@ fn tcp_round_trips(request: &[u8], reply_len: usize, iters: usize) -> Vec<f64> {
         let mut us = Vec::with_capacity(iters);
         for i in 0..iters + 100 {
             let t = Instant::now();
-            conn.write_all(&(request.len() as u64).to_le_bytes()).unwrap();
+            conn.write_all(&(request.len() as u64).to_le_bytes())
+                .unwrap();
             conn.write_all(request).unwrap();
             conn.read_exact(&mut reply).unwrap();
             if i >= 100 {
@@ -173,7 +180,9 @@ fn main() {
     let direct: Vec<f64> = (0..n + 3)
         .map(|i| {
             let t = Instant::now();
-            policy.infer_with(&one_view, &Noise::Seed(i as u64)).unwrap();
+            policy
+                .infer_with(&one_view, &Noise::Seed(i as u64))
+                .unwrap();
             t.elapsed().as_secs_f64() * 1e3
         })
         .skip(3)
@@ -194,7 +203,9 @@ fn main() {
         let ms = (0..n + 3)
             .map(|i| {
                 let t = Instant::now();
-                client.infer(&one_view, Some(&Noise::Seed(i as u64))).unwrap();
+                client
+                    .infer(&one_view, Some(&Noise::Seed(i as u64)))
+                    .unwrap();
                 t.elapsed().as_secs_f64() * 1e3
             })
             .skip(3)

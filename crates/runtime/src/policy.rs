@@ -332,7 +332,11 @@ impl Policy {
             header: ChunkHeader {
                 sequence,
                 observation_stamp_ns: obs.stamp_ns,
-                dt: self.options.control_hz.map(|hz| 1.0 / hz).or(self.gates.dt()),
+                dt: self
+                    .options
+                    .control_hz
+                    .map(|hz| 1.0 / hz)
+                    .or(self.gates.dt()),
                 horizon: chunk,
                 bundle_hash: self.bundle_hash.clone(),
                 timings_ms: timings,
@@ -361,7 +365,11 @@ impl Policy {
             header: ChunkHeader {
                 sequence,
                 observation_stamp_ns: obs.stamp_ns,
-                dt: self.options.control_hz.map(|hz| 1.0 / hz).or(self.gates.dt()),
+                dt: self
+                    .options
+                    .control_hz
+                    .map(|hz| 1.0 / hz)
+                    .or(self.gates.dt()),
                 horizon: self.horizon(),
                 bundle_hash: self.bundle_hash.clone(),
                 timings_ms,

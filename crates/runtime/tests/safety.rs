@@ -65,10 +65,15 @@ fn forward_kinematics_matches_hand_computed_poses() {
     let g = gates(&config());
     // q = 0: the arm stands straight; the flange is 0.088 out (joint 7 offset) and
     // 0.333 + 0.316 + 0.384 − 0.107 up.
-    close(g.end_effector(&row([0.0; 7])).unwrap(), [0.088, 0.0, 0.926], 1e-6);
+    close(
+        g.end_effector(&row([0.0; 7])).unwrap(),
+        [0.088, 0.0, 0.926],
+        1e-6,
+    );
     // Joint 1 by +90°: the same, turned about z.
     close(
-        g.end_effector(&row([FRAC_PI_2, 0., 0., 0., 0., 0., 0.])).unwrap(),
+        g.end_effector(&row([FRAC_PI_2, 0., 0., 0., 0., 0., 0.]))
+            .unwrap(),
         [0.0, 0.088, 0.926],
         1e-6,
     );
@@ -81,8 +86,16 @@ fn forward_kinematics_matches_hand_computed_poses() {
     );
     // The Panda's "ready" pose, checked against its modified DH parameters (numpy, by hand).
     close(
-        g.end_effector(&row([0., -FRAC_PI_4, 0., -3.0 * FRAC_PI_4, 0., FRAC_PI_2, FRAC_PI_4]))
-            .unwrap(),
+        g.end_effector(&row([
+            0.,
+            -FRAC_PI_4,
+            0.,
+            -3.0 * FRAC_PI_4,
+            0.,
+            FRAC_PI_2,
+            FRAC_PI_4,
+        ]))
+        .unwrap(),
         [0.306891, 0.0, 0.590282],
         1e-6,
     );
@@ -94,7 +107,11 @@ fn joint_position_limits_clip_or_reject() {
     c.joint_velocity = Some(GateMode::Off);
     let state = row([0., 0., 0., -1.0, 0., 1.0, 0.]);
     // Joint 4 at +0.5 is above its upper limit −0.0698; joint 6 at −1 below −0.0175.
-    let mut actions = [row([0., 0., 0., 0.5, 0., -1.0, 0.]), row([0., 0., 0., -1.0, 0., 1.0, 0.])].concat();
+    let mut actions = [
+        row([0., 0., 0., 0.5, 0., -1.0, 0.]),
+        row([0., 0., 0., -1.0, 0., 1.0, 0.]),
+    ]
+    .concat();
     let report = gates(&c).apply(&mut actions, &state);
     assert_eq!(report.status, ChunkStatus::Clipped);
     assert_eq!(report.violations.joint_position, 2);
@@ -127,7 +144,11 @@ fn velocity_and_step_limits_count_each_step() {
         max: StepLimit::All(0.1),
         gate: GateMode::Reject,
     });
-    let mut actions = [row([0.05, 0., 0., -1.0, 0., 1.0, 0.]), row([0.3, 0., 0., -1.0, 0., 1.0, 0.])].concat();
+    let mut actions = [
+        row([0.05, 0., 0., -1.0, 0., 1.0, 0.]),
+        row([0.3, 0., 0., -1.0, 0., 1.0, 0.]),
+    ]
+    .concat();
     let report = gates(&c).apply(&mut actions, &state);
     assert_eq!(report.status, ChunkStatus::Rejected);
     assert_eq!(report.violations.max_step, 1);
@@ -181,16 +202,26 @@ fn staleness_needs_a_clock() {
     let mut c = config();
     c.max_age_ms = Some(100.0);
     let g = gates(&c);
-    assert_eq!(g.too_old(Some(1_000_000_000), None), None, "replay has no clock");
+    assert_eq!(
+        g.too_old(Some(1_000_000_000), None),
+        None,
+        "replay has no clock"
+    );
     assert_eq!(g.too_old(Some(1_000_000_000), Some(1_050_000_000)), None);
-    assert_eq!(g.too_old(Some(1_000_000_000), Some(1_200_000_000)), Some(200.0));
+    assert_eq!(
+        g.too_old(Some(1_000_000_000), Some(1_200_000_000)),
+        Some(200.0)
+    );
 }
 
 #[test]
 fn bad_urdfs_and_unmapped_joints_are_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
-    let broken = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/urdf/not_urdf.urdf");
-    let e = RobotDescription::from_path(&broken).unwrap_err().to_string();
+    let broken =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/urdf/not_urdf.urdf");
+    let e = RobotDescription::from_path(&broken)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("does not parse"), "{e}");
     let mut c = config();
     c.urdf = Some(dir.path().join("missing.urdf"));
@@ -198,15 +229,24 @@ fn bad_urdfs_and_unmapped_joints_are_clear_errors() {
     assert!(matches!(e, RuntimeError::Io { .. }), "{e}");
     let mut c = config();
     c.joints[2] = "panda_joint33".into();
-    let e = SafetyGates::new(&c, None, 8, ControlMode::Joint, None, "t").unwrap_err().to_string();
-    assert!(e.contains("no joint \"panda_joint33\"") && e.contains("panda_joint3"), "{e}");
+    let e = SafetyGates::new(&c, None, 8, ControlMode::Joint, None, "t")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("no joint \"panda_joint33\"") && e.contains("panda_joint3"),
+        "{e}"
+    );
     // A chain joint that no action dim feeds.
     let mut c = config();
     c.joints[6] = String::new();
-    let e = SafetyGates::new(&c, None, 8, ControlMode::Joint, None, "t").unwrap_err().to_string();
+    let e = SafetyGates::new(&c, None, 8, ControlMode::Joint, None, "t")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("panda_joint7"), "{e}");
     let mut c = config();
     c.end_effector = Some("panda_link99".into());
-    let e = SafetyGates::new(&c, None, 8, ControlMode::Joint, None, "t").unwrap_err().to_string();
+    let e = SafetyGates::new(&c, None, 8, ControlMode::Joint, None, "t")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("no link \"panda_link99\""), "{e}");
 }

@@ -73,7 +73,9 @@ fn with_server(name: &str, max_request_bytes: usize, body: impl FnOnce(&ServiceC
                 dim: 7,
                 model_dim: 32,
             };
-            server.run(&backend, &|| !stop.load(Ordering::Relaxed)).unwrap();
+            server
+                .run(&backend, &|| !stop.load(Ordering::Relaxed))
+                .unwrap();
         });
         rx.recv().unwrap();
         let client = ServiceClient::connect(name, Duration::from_secs(5)).unwrap();
@@ -101,24 +103,38 @@ fn transport_only_round_trips_are_labelled_and_routed() {
 fn malformed_requests_get_error_replies_and_the_server_goes_on() {
     with_server(&unique("malformed"), 4096, |client| {
         // Over the maximum: 64×64×3 bytes > 4096.
-        let e = client.infer(&observation(64, 64, vec![0.0; 7]), None).unwrap_err();
+        let e = client
+            .infer(&observation(64, 64, vec![0.0; 7]), None)
+            .unwrap_err();
         assert!(e.to_string().contains("maximum of 4096"), "{e}");
         // Garbage: a header whose magic is wrong.
-        let (mut h, payload) = encode_observation(&observation(4, 4, vec![0.0; 7]), None, 9).unwrap();
+        let (mut h, payload) =
+            encode_observation(&observation(4, 4, vec![0.0; 7]), None, 9).unwrap();
         h.magic = 0xdead_beef;
         let e = client.infer_raw(h, &payload).unwrap_err();
-        assert!(e.to_string().contains("not an internvla observation"), "{e}");
+        assert!(
+            e.to_string().contains("not an internvla observation"),
+            "{e}"
+        );
         // A header that describes more bytes than it carries.
-        let (mut h, payload) = encode_observation(&observation(4, 4, vec![0.0; 7]), None, 10).unwrap();
+        let (mut h, payload) =
+            encode_observation(&observation(4, 4, vec![0.0; 7]), None, 10).unwrap();
         h.views[0].height = 5;
         let e = client.infer_raw(h, &payload).unwrap_err();
-        assert!(e.to_string().contains("payload has 64 bytes, the header describes 76"), "{e}");
-        let (mut h, payload) = encode_observation(&observation(4, 4, vec![0.0; 7]), None, 11).unwrap();
+        assert!(
+            e.to_string()
+                .contains("payload has 64 bytes, the header describes 76"),
+            "{e}"
+        );
+        let (mut h, payload) =
+            encode_observation(&observation(4, 4, vec![0.0; 7]), None, 11).unwrap();
         h.view_count = 4;
         let e = client.infer_raw(h, &payload).unwrap_err();
         assert!(e.to_string().contains("view_count is 4"), "{e}");
         // And the next good request is served.
-        let c = client.infer(&observation(4, 4, vec![0.0; 7]), None).unwrap();
+        let c = client
+            .infer(&observation(4, 4, vec![0.0; 7]), None)
+            .unwrap();
         assert_eq!(c.chunk.actions.len(), 350);
     });
 }
@@ -154,7 +170,9 @@ fn a_stalled_service_is_detected_by_the_deadline() {
     let name = unique("stalled");
     let _server = Server::open(ServerOptions::new(&name), 50, 32).unwrap();
     let client = ServiceClient::connect(&name, Duration::from_millis(100)).unwrap();
-    let e = client.infer(&observation(4, 4, vec![0.0; 7]), None).unwrap_err();
+    let e = client
+        .infer(&observation(4, 4, vec![0.0; 7]), None)
+        .unwrap_err();
     assert!(e.to_string().contains("no reply within 100 ms"), "{e}");
 }
 
@@ -162,6 +180,9 @@ fn a_stalled_service_is_detected_by_the_deadline() {
 fn a_second_live_server_is_refused() {
     let name = unique("twice");
     let _first = Server::open(ServerOptions::new(&name), 50, 32).unwrap();
-    let e = Server::open(ServerOptions::new(&name), 50, 32).err().unwrap().to_string();
+    let e = Server::open(ServerOptions::new(&name), 50, 32)
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("already serves"), "{e}");
 }

@@ -11,7 +11,9 @@ fn plan(t0: u64, base: f32, h: usize) -> Plan {
     Plan {
         t0_ns: t0,
         dt_ns: DT,
-        actions: (0..h).flat_map(|k| [base + k as f32, -(base + k as f32)]).collect(),
+        actions: (0..h)
+            .flat_map(|k| [base + k as f32, -(base + k as f32)])
+            .collect(),
         dim: 2,
     }
 }
@@ -42,11 +44,16 @@ fn refuses_stale_older_and_empty_chunks() {
     let e = f.push(plan(T0, 0.0, 10), T0 + 400_000_000).unwrap_err();
     assert!(matches!(e, FollowerError::Stale { .. }), "{e}");
     f.push(plan(T0, 0.0, 10), T0 + 100_000_000).unwrap();
-    let e = f.push(plan(T0 - DT, 5.0, 10), T0 + 100_000_000).unwrap_err();
+    let e = f
+        .push(plan(T0 - DT, 5.0, 10), T0 + 100_000_000)
+        .unwrap_err();
     assert!(matches!(e, FollowerError::Older { .. }), "{e}");
     let mut empty = plan(T0 + DT, 0.0, 10);
     empty.actions.clear();
-    assert!(matches!(f.push(empty, T0 + DT), Err(FollowerError::Unusable(_))));
+    assert!(matches!(
+        f.push(empty, T0 + DT),
+        Err(FollowerError::Unusable(_))
+    ));
     // Still following the accepted chunk.
     assert_eq!(f.action(T0 + 2 * DT).unwrap(), vec![2.0, -2.0]);
 }

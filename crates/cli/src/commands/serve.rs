@@ -69,12 +69,7 @@ pub fn run(args: Args) -> Result<()> {
         let emb = embodiment
             .or_else(|| bundle.embodiment.clone())
             .context("no embodiment: give --embodiment or use a bundle with embodiment.toml")?;
-        let map = StateActionMap::new(
-            emb,
-            &bundle.stats,
-            bundle.config.max_state_dim,
-            width,
-        )?;
+        let map = StateActionMap::new(emb, &bundle.stats, bundle.config.max_state_dim, width)?;
         Backend::TransportOnly {
             horizon,
             dim: map.action_dim,

@@ -86,4 +86,3 @@ pub struct SafetyConfig {
     #[serde(default)]
     pub workspace: Option<WorkspaceGate>,
 }
-

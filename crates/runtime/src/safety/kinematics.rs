@@ -40,9 +40,7 @@ impl Chain {
     pub fn base_from_end_effector(&self, row: &[f32]) -> Isometry3<f64> {
         let mut base_from_link = Isometry3::identity();
         for (joint, dim) in &self.links {
-            let q = dim
-                .and_then(|d| row.get(d))
-                .map_or(0.0, |&v| f64::from(v));
+            let q = dim.and_then(|d| row.get(d)).map_or(0.0, |&v| f64::from(v));
             base_from_link *= joint_transform(joint, q);
         }
         base_from_link

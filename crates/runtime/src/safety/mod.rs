@@ -115,7 +115,9 @@ impl SafetyGates {
                 dims[d].velocity = j.velocity;
             }
         } else if !config.joints.is_empty() {
-            return Err(bad("safety.joints is given but no URDF (safety.urdf or --urdf)".into()));
+            return Err(bad(
+                "safety.joints is given but no URDF (safety.urdf or --urdf)".into(),
+            ));
         }
         let dt = config.control_hz.or(control_hz).map(|hz| 1.0 / hz);
         if let Some(step) = &config.max_step {
@@ -133,14 +135,18 @@ impl SafetyGates {
             }
         }
         let has_urdf = robot.is_some();
-        let position = config
-            .joint_position
-            .unwrap_or(if has_urdf { GateMode::Clip } else { GateMode::Off });
-        let velocity = config.joint_velocity.unwrap_or(if has_urdf && dt.is_some() {
+        let position = config.joint_position.unwrap_or(if has_urdf {
             GateMode::Clip
         } else {
             GateMode::Off
         });
+        let velocity = config
+            .joint_velocity
+            .unwrap_or(if has_urdf && dt.is_some() {
+                GateMode::Clip
+            } else {
+                GateMode::Off
+            });
         if velocity != GateMode::Off && dt.is_none() {
             return Err(bad(
                 "safety.joint_velocity needs a control rate: safety.control_hz".into(),
@@ -170,7 +176,10 @@ impl SafetyGates {
         if let Some(w) = &config.workspace {
             if w.gate != GateMode::Off {
                 if !end_effector_mode && chain.is_none() {
-                    return Err(bad("safety.workspace in joint mode needs a URDF and safety.end_effector (FK)".into()));
+                    return Err(bad(
+                        "safety.workspace in joint mode needs a URDF and safety.end_effector (FK)"
+                            .into(),
+                    ));
                 }
                 if w.gate == GateMode::Clip && !end_effector_mode {
                     return Err(bad("safety.workspace gate = \"clip\" needs end-effector control (joints cannot be clipped into a box); use \"reject\"".into()));
@@ -260,7 +269,12 @@ impl SafetyGates {
                 for row in actions.chunks_mut(dim) {
                     let x = f64::from(row[d]);
                     if x < lo || x > hi {
-                        count(self.position, &mut v.joint_position, &mut clipped, &mut rejected);
+                        count(
+                            self.position,
+                            &mut v.joint_position,
+                            &mut clipped,
+                            &mut rejected,
+                        );
                         if self.position == GateMode::Clip {
                             row[d] = x.clamp(lo, hi) as f32;
                         }

@@ -117,4 +117,3 @@ pub struct GateReport {
     /// Why the chunk was rejected, for the caller.
     pub reasons: Vec<String>,
 }
-

@@ -96,7 +96,8 @@ impl ServiceClient {
     /// One chunk for one observation (noise: None = the service's sequence seed).
     pub fn infer(&self, obs: &Observation, noise: Option<&Noise>) -> Result<WireChunk> {
         let id = self.next_id.fetch_add(1, Ordering::Relaxed);
-        let (header, payload) = encode_observation(obs, noise, id).map_err(RuntimeError::Observation)?;
+        let (header, payload) =
+            encode_observation(obs, noise, id).map_err(RuntimeError::Observation)?;
         self.infer_raw(header, &payload)
     }
 
@@ -104,9 +105,12 @@ impl ServiceClient {
     pub fn infer_raw(&self, header: ObservationHeader, payload: &[u8]) -> Result<WireChunk> {
         let id = header.request_id;
         let client = self.client.lock().unwrap_or_else(|p| p.into_inner());
-        let mut request = client
-            .loan_slice_uninit(payload.len())
-            .map_err(|e| self.err(format!("cannot loan a request of {} bytes: {e:?}", payload.len())))?;
+        let mut request = client.loan_slice_uninit(payload.len()).map_err(|e| {
+            self.err(format!(
+                "cannot loan a request of {} bytes: {e:?}",
+                payload.len()
+            ))
+        })?;
         *request.user_header_mut() = header;
         let pending = request
             .write_from_slice(payload)
@@ -210,7 +214,8 @@ impl ServiceClient {
     /// that answers it carries the same id). Never blocks on the policy.
     pub fn publish(&self, obs: &Observation, noise: Option<&Noise>) -> Result<u64> {
         let id = self.next_id.fetch_add(1, Ordering::Relaxed);
-        let (header, payload) = encode_observation(obs, noise, id).map_err(RuntimeError::Observation)?;
+        let (header, payload) =
+            encode_observation(obs, noise, id).map_err(RuntimeError::Observation)?;
         self.with_async(|a| {
             let mut s = a
                 .publisher

@@ -93,7 +93,10 @@ pub fn decode_observation(h: &ObservationHeader, payload: &[u8]) -> Result<Reque
         return Err(format!("state_len is {}, at most {MAX_STATE}", h.state_len));
     }
     if h.task_len > MAX_TASK_BYTES {
-        return Err(format!("task_len is {}, at most {MAX_TASK_BYTES}", h.task_len));
+        return Err(format!(
+            "task_len is {}, at most {MAX_TASK_BYTES}",
+            h.task_len
+        ));
     }
     let noise_given = h.flags & OBS_FLAG_NOISE != 0;
     if noise_given != (h.noise_len > 0) || h.flags & !(OBS_FLAG_SEED | OBS_FLAG_NOISE) != 0 {
@@ -125,7 +128,11 @@ pub fn decode_observation(h: &ObservationHeader, payload: &[u8]) -> Result<Reque
     let mut at = 0usize;
     let mut frames = Vec::with_capacity(views);
     for (slot, v) in h.views[..views].iter().enumerate() {
-        let end = v.name.iter().position(|&b| b == 0).unwrap_or(CAMERA_NAME_BYTES);
+        let end = v
+            .name
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(CAMERA_NAME_BYTES);
         let name = std::str::from_utf8(&v.name[..end])
             .map_err(|_| format!("views[{slot}].name is not UTF-8"))?
             .to_string();

@@ -33,7 +33,6 @@ pub use follower::{Follower, FollowerError, Plan};
 pub use server::{Backend, Server, ServerOptions, ServerReport, DEFAULT_MAX_REQUEST_BYTES};
 pub use wire::{ChunkHeader, ObservationHeader};
 
-
 use crate::error::{Result, RuntimeError};
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;

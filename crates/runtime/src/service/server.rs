@@ -115,7 +115,12 @@ impl Server {
             .max_servers(1)
             .max_active_requests_per_client(2)
             .open_or_create()
-            .map_err(|e| err(format!("cannot open or create {}: {e:?}", infer_service(&options.name))))?;
+            .map_err(|e| {
+                err(format!(
+                    "cannot open or create {}: {e:?}",
+                    infer_service(&options.name)
+                ))
+            })?;
         if svc.dynamic_config().number_of_servers() > 0 {
             return Err(err(
                 "a live process already serves this name (stop it, or pick another --name)".into(),
@@ -128,14 +133,22 @@ impl Server {
             .create()
             .map_err(|e| err(format!("cannot create the server port: {e:?}")))?;
         let obs_svc = node
-            .service_builder(&service_name(&observation_service(&options.name), &options.name)?)
+            .service_builder(&service_name(
+                &observation_service(&options.name),
+                &options.name,
+            )?)
             .publish_subscribe::<[u8]>()
             .user_header::<ObservationHeader>()
             .subscriber_max_buffer_size(2)
             .history_size(0)
             .enable_safe_overflow(true)
             .open_or_create()
-            .map_err(|e| err(format!("cannot open or create {}: {e:?}", observation_service(&options.name))))?;
+            .map_err(|e| {
+                err(format!(
+                    "cannot open or create {}: {e:?}",
+                    observation_service(&options.name)
+                ))
+            })?;
         let observations = obs_svc
             .subscriber_builder()
             .buffer_size(2)
@@ -150,7 +163,12 @@ impl Server {
             .enable_safe_overflow(true)
             .max_publishers(1)
             .open_or_create()
-            .map_err(|e| err(format!("cannot open or create {}: {e:?}", chunk_service(&options.name))))?;
+            .map_err(|e| {
+                err(format!(
+                    "cannot open or create {}: {e:?}",
+                    chunk_service(&options.name)
+                ))
+            })?;
         let chunks = chunk_svc
             .publisher_builder()
             .initial_max_slice_len(horizon * (width + 32))
@@ -158,10 +176,18 @@ impl Server {
             .create()
             .map_err(|e| err(format!("cannot publish chunks: {e:?}")))?;
         let ready = node
-            .service_builder(&service_name(&chunk_ready_service(&options.name), &options.name)?)
+            .service_builder(&service_name(
+                &chunk_ready_service(&options.name),
+                &options.name,
+            )?)
             .event()
             .open_or_create()
-            .map_err(|e| err(format!("cannot open or create {}: {e:?}", chunk_ready_service(&options.name))))?
+            .map_err(|e| {
+                err(format!(
+                    "cannot open or create {}: {e:?}",
+                    chunk_ready_service(&options.name)
+                ))
+            })?
             .notifier_builder()
             .create()
             .map_err(|e| err(format!("cannot notify chunk_ready: {e:?}")))?;
@@ -222,7 +248,8 @@ impl Server {
             };
             worked = true;
             let clock = Instant::now();
-            let (mut header, payload) = self.answer(backend, request.user_header(), request.payload());
+            let (mut header, payload) =
+                self.answer(backend, request.user_header(), request.payload());
             header.timings_ms[7] = clock.elapsed().as_secs_f32() * 1e3;
             self.report.requests += 1;
             if header.status >= STATUS_BAD_REQUEST {
@@ -311,11 +338,19 @@ impl Server {
                 payload.len(),
                 self.options.max_request_bytes
             );
-            return (error_header(id, STATUS_BAD_REQUEST, &msg, flags), Vec::new());
+            return (
+                error_header(id, STATUS_BAD_REQUEST, &msg, flags),
+                Vec::new(),
+            );
         }
         let request = match decode_observation(h, payload) {
             Ok(r) => r,
-            Err(msg) => return (error_header(id, STATUS_BAD_REQUEST, &msg, flags), Vec::new()),
+            Err(msg) => {
+                return (
+                    error_header(id, STATUS_BAD_REQUEST, &msg, flags),
+                    Vec::new(),
+                )
+            }
         };
         let chunk = match backend {
             Backend::TransportOnly {
@@ -351,10 +386,7 @@ impl Server {
 
 /// Errors that the request caused (wrong cameras, sizes, state width, NaN state, bad noise).
 fn is_input_error(e: &RuntimeError) -> bool {
-    matches!(
-        e,
-        RuntimeError::Observation(_) | RuntimeError::Policy(_)
-    )
+    matches!(e, RuntimeError::Observation(_) | RuntimeError::Policy(_))
 }
 
 /// The transport-only reply: every action value is the request id (so a misrouted reply is
