@@ -175,13 +175,8 @@ impl Follower {
             })?,
         };
         let dt: Option<f64> = header.get_item("dt")?.and_then(|v| v.extract().ok());
-        let (_, actions) = float_array(chunk.actions.bind(py), "chunk.actions", 2)?;
-        let dim: usize = chunk
-            .actions
-            .bind(py)
-            .getattr("shape")?
-            .get_item(1)?
-            .extract()?;
+        let (shape, actions) = float_array(chunk.actions.bind(py), "chunk.actions", 2)?;
+        let dim = shape[1];
         let plan = Plan {
             t0_ns: t0,
             dt_ns: dt.map_or(0, |d| (d * 1e9).round() as u64),

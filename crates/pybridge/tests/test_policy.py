@@ -14,8 +14,9 @@ from _support import POLICY_CASES, max_abs
 ACTION_TOL = 1e-4
 PIXEL_TOL = 1e-5
 TAP_TOL = 1e-4
-HEADER_KEYS = ("sequence", "observation_stamp_ns", "dt", "horizon", "bundle_hash", "timings_ms", "warnings")
-STAGES = ("preprocess", "vision", "prefix", "foresight", "post", "total") + tuple(f"step_{k}" for k in range(10))
+HEADER_KEYS = ("sequence", "observation_stamp_ns", "dt", "horizon", "bundle_hash", "timings_ms", "warnings",
+               "status", "violations", "end_effector")
+STAGES = ("preprocess", "vision", "prefix", "foresight", "post", "safety", "total") + tuple(f"step_{k}" for k in range(10))
 
 
 def test_module_is_the_installed_package(internvla):
@@ -84,6 +85,8 @@ def test_header(policies, goldens, case):
     assert header["horizon"] == policy.horizon == 50
     assert header["bundle_hash"] == policy.bundle_hash and len(policy.bundle_hash) == 32
     assert isinstance(header["sequence"], int)
+    # No [safety] table: only the always-on NaN gate, nothing to report.
+    assert header["status"] == "ok" and sum(header["violations"].values()) == 0
     assert header["dt"] is None or isinstance(header["dt"], float)
     timings = header["timings_ms"]
     for stage in STAGES:
