@@ -77,10 +77,17 @@ fn with_server(name: &str, max_request_bytes: usize, body: impl FnOnce(&ServiceC
                 .run(&backend, &|| !stop.load(Ordering::Relaxed))
                 .unwrap();
         });
+        // Stops the server even when `body` panics, so a failing test fails instead of hanging.
+        struct Stop<'a>(&'a AtomicBool);
+        impl Drop for Stop<'_> {
+            fn drop(&mut self) {
+                self.0.store(true, Ordering::Relaxed);
+            }
+        }
+        let _stop = Stop(&stop);
         rx.recv().unwrap();
         let client = ServiceClient::connect(name, Duration::from_secs(5)).unwrap();
         body(&client);
-        stop.store(true, Ordering::Relaxed);
     });
 }
 

@@ -144,9 +144,6 @@ impl ServiceClient {
                     ms: self.timeout.as_millis(),
                 });
             }
-            if !pending.is_connected() {
-                return Err(self.err("the service stopped before it replied".into()));
-            }
             // Yield while a fast reply is likely, then sleep so a long inference costs no CPU.
             if waited < Duration::from_millis(2) {
                 std::thread::yield_now();
