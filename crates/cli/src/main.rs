@@ -42,6 +42,8 @@ enum Command {
     /// (AMX-BF16, AVX-512-BF16, AVX-512, AVX2, scalar) and why, GPU adapters (features, limits, a
     /// smoke test) and the device each command uses.
     Doctor(commands::doctor::Args),
+    /// The zero-copy action service over iceoryx2 shared memory (docs/service.md).
+    Serve(commands::serve::Args),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -54,6 +56,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Embodiment(a) => commands::embodiment::run(a),
         Command::Infer(a) => commands::infer::run(a),
         Command::Doctor(a) => commands::doctor::run(a),
+        Command::Serve(a) => commands::serve::run(a),
     }
 }
 

@@ -7,3 +7,4 @@ pub mod infer;
 pub mod inspect;
 pub mod logits;
 pub mod prompt;
+pub mod serve;
