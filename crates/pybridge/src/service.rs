@@ -148,7 +148,7 @@ impl Follower {
     #[new]
     #[pyo3(signature = (overlap=0, *, max_age_ms=None))]
     fn new(overlap: usize, max_age_ms: Option<f64>) -> PyResult<Self> {
-        if max_age_ms.is_some_and(|m| !(m >= 0.0)) {
+        if max_age_ms.is_some_and(|m| m.is_nan() || m < 0.0) {
             return Err(raise(Kind::Input, "max_age_ms must be a number ≥ 0"));
         }
         Ok(Follower {

@@ -173,7 +173,7 @@ fn main() {
 
     // 2. End to end on the fixture bundle.
     let n = arg("--e2e-iters", 30);
-    let bundle = Bundle::open(&root.join("tests/fixtures/policy/tiny_a15_f32"), None).unwrap();
+    let bundle = Bundle::open(root.join("tests/fixtures/policy/tiny_a15_f32"), None).unwrap();
     let policy = Policy::load(&bundle, PolicyOptions::default()).unwrap();
     let mut one_view = obs.clone();
     one_view.views.truncate(1);

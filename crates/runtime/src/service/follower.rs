@@ -119,7 +119,8 @@ impl Follower {
 
     /// Offers a new chunk at time `now_ns`.
     pub fn push(&mut self, plan: Plan, now_ns: u64) -> Result<(), FollowerError> {
-        if plan.actions.is_empty() || plan.dim == 0 || !plan.actions.len().is_multiple_of(plan.dim) {
+        if plan.actions.is_empty() || plan.dim == 0 || !plan.actions.len().is_multiple_of(plan.dim)
+        {
             return Err(FollowerError::Unusable(
                 "it carries no actions (stale or rejected) or a ragged payload".into(),
             ));
