@@ -2,6 +2,7 @@
 
     python -m internvla_training demo --out DIR [--seed 0] [--train-episodes N] [--work DIR]
         [--stage0-steps N] [--stage1-steps N] [--stage2-steps N] [--batch B] [--threads 1]
+        [--early-frames 15 --early-weight W] [--flow-real-dims] [--absolute-actions]
 
 Steps: expert episodes of the planar-arm task (internvla_training.sim: `--train-episodes` training
 episodes and 2 held-out-binding demo episodes, ROS 2 MCAP) → the MCAP dataset (the runtime's `[mcap]`
@@ -48,6 +49,28 @@ def demo_embodiment(toml_text: str, delta: bool = True) -> a15.Embodiment:
                           action_gripper=[], clip_to_stats=bool(d["action"].get("clip_to_stats", False)))
 
 
+class EarlyFramesWeighted:
+    """The dataset with each episode's first `early` frames listed `weight` times: an expert episode
+    reaches its block in ~10-15 frames and then holds still, so uniform frames are mostly
+    "stay put" chunks, while the closed loop and `infer` judge the chunk from the start pose.
+    weight 1 (the default): the dataset as it is. (Measured 2026-12-16: weight 4 alone did not make
+    the policy use the images or the instruction; see the trainer branch's notes.)"""
+
+    def __init__(self, dataset, early: int, weight: int):
+        if weight < 1:
+            raise ValueError(f"--early-weight {weight}: must be at least 1")
+        self.dataset = dataset
+        self.order = list(range(len(dataset)))
+        if weight > 1:
+            self.order += [i for i, ref in enumerate(dataset.index) if ref.frame < early] * (weight - 1)
+
+    def __len__(self) -> int:
+        return len(self.order)
+
+    def __getitem__(self, i: int) -> dict:
+        return self.dataset[self.order[i]]
+
+
 def parse(argv):
     p = argparse.ArgumentParser(prog="python -m internvla_training demo", description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, required=True)
@@ -62,6 +85,10 @@ def parse(argv):
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--bf16", action="store_true")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--early-frames", type=int, default=15, help="frames from each episode start drawn more often")
+    p.add_argument("--early-weight", type=int, default=1, help="how many times more (1: uniform frames)")
+    p.add_argument("--flow-real-dims", action="store_true",
+                   help="flow MSE over the arm's joints only (default: all 32 action slots, as the official loss)")
     p.add_argument("--absolute-actions", action="store_true",
                    help="predict absolute joint targets (default: relative to the state, delta = true)")
     return p.parse_args(argv)
@@ -90,7 +117,9 @@ def main(argv=None) -> int:
     for sched, steps in ((s.stage0, args.stage0_steps), (s.stage1, args.stage1_steps), (s.stage2, args.stage2_steps)):
         sched.steps, sched.batch_size, sched.bf16 = steps, args.batch, args.bf16
     s.stage1.lr = s.stage2.lr = args.lr
-    trainer = Trainer(dataset, demo_embodiment(toml_text, delta=not args.absolute_actions), work, s, vqa=vqa)
+    s.weights.flow_real_dims_only = args.flow_real_dims
+    weighted = EarlyFramesWeighted(dataset, args.early_frames, args.early_weight)
+    trainer = Trainer(weighted, demo_embodiment(toml_text, delta=not args.absolute_actions), work, s, vqa=vqa)
     times = trainer.run_all()
     mcap = toml_text[toml_text.index("[mcap]"):]
     trainer.export(args.out, mcap)
@@ -104,7 +133,8 @@ def main(argv=None) -> int:
     report = {"seed": args.seed, "train_episodes": args.train_episodes, "train_samples": len(dataset),
               "dataset": dataset.report(), "vqa_samples": len(vqa), "batch": args.batch, "threads": args.threads,
               "steps": {"stage0": args.stage0_steps, "stage1": args.stage1_steps, "stage2": args.stage2_steps},
-              "lr": args.lr, "bf16": args.bf16, "delta_actions": not args.absolute_actions,
+              "lr": args.lr, "early_frames": args.early_frames, "early_weight": args.early_weight,
+              "flow_real_dims_only": args.flow_real_dims, "bf16": args.bf16, "delta_actions": not args.absolute_actions,
               "skipped": dict(trainer.skips.counts),
               "seconds": {"episodes": round(t_episodes, 1), **{k: round(v, 1) for k, v in times.items()},
                           "total": round(time.perf_counter() - clock, 1)}}

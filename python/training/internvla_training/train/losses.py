@@ -29,6 +29,10 @@ class LossWeights:
     ce: float = 1.0
     video: float = 1.0  # α
     flow: float = 10.0  # β
+    # The flow MSE over the embodiment's action slots only (lerobot pi0's `original_action_dim`
+    # cut) instead of all 32: on a 2-joint arm the 30 zero-padded slots are trivial (u = x_t / t)
+    # and would dilute the real joints' share of the gradient 16×. False: the official mean.
+    flow_real_dims_only: bool = False
 
 
 def sample_time(batch: int, cfg: dict, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -90,7 +94,11 @@ def compute_losses(policy, batch: Batch, stage: int, video_gen: VideoGenerator |
         start = batch.fast_start[rows][:, None]
         blocked = (cols >= start) | (batch.attention_mask[rows] == 0)  # FAST span to the end, and padding
         velocity, expert_out = policy.suffix_forward(sub, x_t, t, prefix_blocked=blocked)
-        losses["flow"] = F.mse_loss(velocity, noise - a)
+        if weights.flow_real_dims_only:
+            slots = torch.tensor(sorted(policy.embodiment.action_reorder))
+            losses["flow"] = F.mse_loss(velocity[..., slots], (noise - a)[..., slots])
+        else:
+            losses["flow"] = F.mse_loss(velocity, noise - a)
         total = total + weights.flow * losses["flow"]
         if video_gen is not None and video_latents is not None:
             n_fs = policy.config["num_learnable_tokens"]
