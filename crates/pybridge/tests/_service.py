@@ -3,6 +3,7 @@ unique name per test, and cleanup of what it leaves in /dev/shm and /tmp/iceoryx
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -83,18 +84,27 @@ def run_python(code: str, *args: str, timeout: float = 120.0) -> subprocess.Comp
                           timeout=timeout, cwd=REPO)
 
 
-def dead_nodes(service_name: str) -> list[str]:
-    """Names of the dead iceoryx2 nodes (process gone, resources left) that used `service_name`."""
-    import iceoryx2 as iox2
+DEAD_NODES = r"""
+import json, sys, iceoryx2 as iox2
+iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
+found = []
+for state in iox2.Node.list(iox2.ServiceType.Ipc, iox2.config.global_config()):
+    if isinstance(state, iox2.NodeState.Dead) and state._0.details is not None:
+        node = state._0.details.name.as_str()
+        if node.endswith(":" + sys.argv[1]):
+            found.append(node)
+print(json.dumps(sorted(found)))
+"""
 
-    iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
-    found = []
-    for state in iox2.Node.list(iox2.ServiceType.Ipc, iox2.config.global_config()):
-        if isinstance(state, iox2.NodeState.Dead) and state._0.details is not None:
-            node = state._0.details.name.as_str()
-            if node.endswith(":" + service_name):
-                found.append(node)
-    return found
+
+def dead_nodes(service_name: str) -> list[str]:
+    """Names of the dead iceoryx2 nodes (process gone, resources left) that used `service_name`.
+    Listed from a separate process: iceoryx2 tells a live node by the file lock its process holds,
+    and POSIX record locks are invisible to the process that holds them, so from this process its
+    own live nodes (a test's ServiceClient) would look dead."""
+    r = run_python(DEAD_NODES, service_name, timeout=60)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
 
 
 def clean_dead_iceoryx2_nodes() -> None:

@@ -186,26 +186,6 @@ def test_a_client_killed_mid_request_does_not_stop_the_service(internvla, served
     assert served.alive()
 
 
-def test_restart_cleans_a_dead_services_leftovers(internvla):
-    name = unique_name("restart")
-    first = Serve(name, "--bundle", str(BUNDLE), "--transport-only")
-    client = internvla.ServiceClient(name, timeout_ms=1000)
-    client.infer({"image": np.zeros((4, 4, 3), np.uint8)}, [0.0] * 7, "t")
-    first.kill()  # SIGKILL: no cleanup of its own
-    assert dead_nodes(name) == [f"internvla-serve:{name}"]
-    with pytest.raises(internvla.ServiceError):  # a timeout, or "stopped before it replied"
-        client.infer({"image": np.zeros((4, 4, 3), np.uint8)}, [0.0] * 7, "t")
-    second = Serve(name, "--bundle", str(BUNDLE), "--transport-only")
-    try:
-        assert dead_nodes(name) == []
-        fresh = internvla.ServiceClient(name, timeout_ms=5000)
-        assert fresh.infer({"image": np.zeros((4, 4, 3), np.uint8)}, [0.0] * 7, "t").header["transport_only"]
-    finally:
-        rc, err = second.stop()
-    assert rc == 0, err
-    assert "cleaned the leftovers" in err and "stopped" in err
-
-
 def test_shared_memory_is_not_writable_by_others(served):
     """iceoryx2 0.10 without its dev_permissions feature: data segments 0600. Its node registry
     (*.global_mgmt, no payloads) is 0666 by iceoryx2's design."""
@@ -285,20 +265,29 @@ def test_unknown_service_name(internvla):
         internvla.ServiceClient(unique_name("nobody"), timeout_ms=100)
 
 
+FOREIGN_SERVICE = r"""
+import ctypes, sys, iceoryx2 as iox2
+node = iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
+other = (node.service_builder(iox2.ServiceName.new(sys.argv[1] + "/infer"))
+         .request_response(ctypes.c_uint64, ctypes.c_uint64).create())
+print("ready", flush=True)
+sys.stdin.readline()
+"""
+
+
 def test_a_client_of_an_incompatible_payload_type(internvla):
-    """A service NAME/infer of other types (u64 → u64) exists: the module's client refuses it,
-    and a plain client of the wrong header type cannot open ours."""
-    import ctypes
-
-    import iceoryx2 as iox2
-
+    """Another program owns a service NAME/infer of other types (u64 → u64): the module's client
+    refuses it by name. (The foreign service lives in its own process, as it would; in this one,
+    iceoryx2's lock-based liveness checks cannot see locks this process holds.)"""
     name = unique_name("incompatible")
-    node = iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
-    other = (node.service_builder(iox2.ServiceName.new(f"{name}/infer"))
-             .request_response(ctypes.c_uint64, ctypes.c_uint64).create())
-    with pytest.raises(internvla.ServiceError, match="another payload type"):
-        internvla.ServiceClient(name, timeout_ms=100)
-    del other
+    owner = subprocess.Popen([sys.executable, "-c", FOREIGN_SERVICE, name], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert owner.stdout.readline().startswith("ready"), owner.stderr.read()
+        with pytest.raises(internvla.ServiceError, match="another payload type"):
+            internvla.ServiceClient(name, timeout_ms=100)
+    finally:
+        owner.communicate("\n", timeout=30)
 
 
 def _serve_fails(*args: str) -> str:

@@ -32,6 +32,7 @@ pub struct ServiceClient {
     client: Mutex<InferClient>,
     asynchronous: Mutex<Option<Async>>,
     next_id: AtomicU64,
+    stale_replies: AtomicU64,
 }
 
 impl ServiceClient {
@@ -78,6 +79,7 @@ impl ServiceClient {
             client: Mutex::new(client),
             asynchronous: Mutex::new(None),
             next_id: AtomicU64::new(start),
+            stale_replies: AtomicU64::new(0),
         })
     }
 
@@ -91,6 +93,13 @@ impl ServiceClient {
     /// The service name.
     pub fn name(&self) -> &str {
         &self.name
+    }
+
+    /// Replies dropped because they answered a request this client never sent (the late reply
+    /// to a dead client whose port slot this one took over). Never counts a reply of a live
+    /// client: those stay on their own ports.
+    pub fn stale_replies(&self) -> u64 {
+        self.stale_replies.load(Ordering::Relaxed)
     }
 
     /// One chunk for one observation (noise: None = the service's sequence seed).
@@ -119,20 +128,22 @@ impl ServiceClient {
         let start = Instant::now();
         loop {
             match pending.receive() {
+                // A reply to a request this port never sent (ok or error): iceoryx2 reuses the
+                // port slot of a client that died mid-request, and the server's late answer to
+                // the dead request lands here. Not ours: counted and dropped, and the wait for
+                // our own reply goes on. (Every reply the server sends echoes the request id,
+                // error replies included.)
+                Ok(Some(response)) if response.user_header().request_id != id => {
+                    self.stale_replies.fetch_add(1, Ordering::Relaxed);
+                }
                 Ok(Some(response)) => {
-                    let decoded = decode_chunk(response.user_header(), response.payload());
-                    return match decoded {
-                        Ok(chunk) if chunk.request_id == id => Ok(chunk),
-                        Ok(chunk) => Err(self.err(format!(
-                            "reply for request {} arrived for request {id}",
-                            chunk.request_id
-                        ))),
-                        Err((status, msg)) => Err(RuntimeError::ServiceReply {
+                    return decode_chunk(response.user_header(), response.payload()).map_err(
+                        |(status, msg)| RuntimeError::ServiceReply {
                             name: self.name.clone(),
                             status,
                             msg,
-                        }),
-                    };
+                        },
+                    );
                 }
                 Ok(None) => {}
                 Err(e) => return Err(self.err(format!("receive: {e:?}"))),

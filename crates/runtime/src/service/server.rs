@@ -100,12 +100,17 @@ impl Server {
             name: options.name.clone(),
             msg,
         };
+        // Counted before our node exists: creating a node already removes dead nodes
+        // (iceoryx2's default `cleanup-dead-nodes-on-creation`), which would hide them.
+        let dead_before = super::dead_nodes(&options.name);
         let node = node(&format!("internvla-serve:{}", options.name), &options.name)?;
-        let mut report = ServerReport {
-            dead_nodes_of_this_service: super::dead_nodes(&options.name),
+        let swept = node.try_cleanup_dead_nodes().cleanups;
+        let dead_after = super::dead_nodes(&options.name);
+        let report = ServerReport {
+            dead_nodes_of_this_service: dead_before,
+            cleaned_dead_nodes: swept.max(dead_before.saturating_sub(dead_after) as u64),
             ..Default::default()
         };
-        report.cleaned_dead_nodes = node.try_cleanup_dead_nodes().cleanups;
         let svc = node
             .service_builder(&service_name(&infer_service(&options.name), &options.name)?)
             .request_response::<[u8], [f32]>()
