@@ -115,6 +115,32 @@ def test_frozen_generator_gets_no_gradient_and_flow_ignores_fast(setup):
     assert float(a) == float(b)
 
 
+def test_flow_samples_average_more_draws_of_the_same_objective(setup):
+    """flow_samples = K: the flow MSE over K noisy copies of each robot row, which share the row's
+    prefix: the mean of the per-copy losses (copy k of row r at k·R + r), the same drawn (t, ε)
+    as one K-times-larger single-draw batch; the video term uses the foresight outputs once."""
+    import dataclasses
+    policy, batch = setup["policy"], setup["batch"]
+    weights = losses.LossWeights(flow_samples=3)
+    with torch.no_grad():
+        three = losses.compute_losses(policy, batch, 2, weights=weights, generator=torch.Generator().manual_seed(4))
+        rows = torch.nonzero(batch.robot)[:, 0].repeat(3)
+        _, prefix = losses.prefix_forward(policy, batch)
+        g = torch.Generator().manual_seed(4)
+        t = losses.sample_time(len(rows), policy.config, g)
+        a = batch.actions[rows]
+        noise = torch.randn(a.shape, generator=g, dtype=a.dtype)
+        x_t = t.view(-1, 1, 1) * noise + (1 - t.view(-1, 1, 1)) * a
+        cols = torch.arange(batch.input_ids.shape[1])[None, :]
+        blocked = (cols >= batch.fast_start[rows][:, None]) | (batch.attention_mask[rows] == 0)
+        v, _ = policy.suffix_forward(losses._select_prefix(prefix, rows), x_t, t, prefix_blocked=blocked)
+        per_copy = ((v - (noise - a)) ** 2).mean(dim=(1, 2))
+    assert math.isclose(float(three["flow"]), float(per_copy.mean()), rel_tol=1e-5)
+    assert len(set(np.round(per_copy.numpy(), 6))) == len(rows), "each copy draws its own (t, ε)"
+    with pytest.raises(ValueError, match="flow_samples 0"):
+        losses.compute_losses(policy, batch, 2, weights=dataclasses.replace(weights, flow_samples=0))
+
+
 def test_resume_gives_the_same_next_step(setup, tmp_path):
     policy, batcher, data = setup["policy"], setup["batcher"], setup["data"]
     start = {k: v.detach().clone() for k, v in policy.net.state_dict().items()}
@@ -239,3 +265,11 @@ def test_export_loads_in_rust_with_matching_actions(setup, tmp_path):
     report = json.loads((tmp_path / "r.json").read_text())
     worst = max(r["max_abs_diff"] for r in report["taps"] if not r["exact"])
     assert worst <= 1e-4 and math.isfinite(worst)
+
+
+def test_demo_layer_pattern():
+    from internvla_training.train.demo import layer_pattern
+    assert layer_pattern("lfLF") == (L, F, L, F)
+    for bad in ("", "LFX"):
+        with pytest.raises(SystemExit, match="--layers"):
+            layer_pattern(bad)

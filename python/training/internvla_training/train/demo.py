@@ -71,6 +71,15 @@ class EarlyFramesWeighted:
         return self.dataset[self.order[i]]
 
 
+def layer_pattern(text: str) -> tuple[str, ...]:
+    """"LFLF" → (linear_attention, full_attention, …)."""
+    names = {"L": a15.LINEAR, "F": a15.FULL}
+    bad = sorted(set(text.upper()) - set(names))
+    if not text or bad:
+        raise SystemExit(f"--layers {text!r}: expected a string of L (Gated DeltaNet) and F (full attention)")
+    return tuple(names[c] for c in text.upper())
+
+
 def parse(argv):
     p = argparse.ArgumentParser(prog="python -m internvla_training demo", description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, required=True)
@@ -89,6 +98,11 @@ def parse(argv):
     p.add_argument("--early-weight", type=int, default=1, help="how many times more (1: uniform frames)")
     p.add_argument("--flow-real-dims", action="store_true",
                    help="flow MSE over the arm's joints only (default: all 32 action slots, as the official loss)")
+    p.add_argument("--flow-samples", type=int, default=1,
+                   help="(t, noise) draws per robot sample in the flow loss (1: the official single draw)")
+    p.add_argument("--layers", default=None,
+                   help="layer pattern of the VLM and the expert, L = Gated DeltaNet, F = gated full attention "
+                        "(default: the ModelSize default)")
     p.add_argument("--absolute-actions", action="store_true",
                    help="predict absolute joint targets (default: relative to the state, delta = true)")
     return p.parse_args(argv)
@@ -114,10 +128,13 @@ def main(argv=None) -> int:
     vqa_set = SimVqaDataset(args.vqa, seed=args.seed)
     vqa = [vqa_set[i] for i in range(len(vqa_set))]
     s = TrainSettings(seed=args.seed)
+    if args.layers:
+        s.size.layer_types = layer_pattern(args.layers)
     for sched, steps in ((s.stage0, args.stage0_steps), (s.stage1, args.stage1_steps), (s.stage2, args.stage2_steps)):
         sched.steps, sched.batch_size, sched.bf16 = steps, args.batch, args.bf16
     s.stage1.lr = s.stage2.lr = args.lr
     s.weights.flow_real_dims_only = args.flow_real_dims
+    s.weights.flow_samples = args.flow_samples
     weighted = EarlyFramesWeighted(dataset, args.early_frames, args.early_weight)
     trainer = Trainer(weighted, demo_embodiment(toml_text, delta=not args.absolute_actions), work, s, vqa=vqa)
     times = trainer.run_all()
@@ -134,7 +151,8 @@ def main(argv=None) -> int:
               "dataset": dataset.report(), "vqa_samples": len(vqa), "batch": args.batch, "threads": args.threads,
               "steps": {"stage0": args.stage0_steps, "stage1": args.stage1_steps, "stage2": args.stage2_steps},
               "lr": args.lr, "early_frames": args.early_frames, "early_weight": args.early_weight,
-              "flow_real_dims_only": args.flow_real_dims, "bf16": args.bf16, "delta_actions": not args.absolute_actions,
+              "flow_real_dims_only": args.flow_real_dims,
+              "flow_samples": args.flow_samples, "layers": [str(x) for x in s.size.layer_types], "bf16": args.bf16, "delta_actions": not args.absolute_actions,
               "skipped": dict(trainer.skips.counts),
               "seconds": {"episodes": round(t_episodes, 1), **{k: round(v, 1) for k, v in times.items()},
                           "total": round(time.perf_counter() - clock, 1)}}

@@ -33,6 +33,10 @@ class LossWeights:
     # cut) instead of all 32: on a 2-joint arm the 30 zero-padded slots are trivial (u = x_t / t)
     # and would dilute the real joints' share of the gradient 16×. False: the official mean.
     flow_real_dims_only: bool = False
+    # (t, ε) draws per robot row: the flow MSE averaged over this many noisy copies of each chunk,
+    # all sharing the row's prefix (one VLM pass). The same objective with a lower-variance
+    # estimate, for the price of the small expert only; 1 is the official single draw.
+    flow_samples: int = 1
 
 
 def sample_time(batch: int, cfg: dict, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -84,7 +88,10 @@ def compute_losses(policy, batch: Batch, stage: int, video_gen: VideoGenerator |
     total = weights.ce * losses["ce"]
     robot = batch.robot
     if stage >= 2 and bool(robot.any()):
-        rows = torch.nonzero(robot)[:, 0]
+        robot_rows = torch.nonzero(robot)[:, 0]
+        if weights.flow_samples < 1:
+            raise ValueError(f"flow_samples {weights.flow_samples}: must be at least 1")
+        rows = robot_rows.repeat(weights.flow_samples)  # copy k of row r at k·R + r
         sub = _select_prefix(prefix, rows)
         a = batch.actions[rows]
         t = sample_time(len(rows), policy.config, generator)
@@ -94,6 +101,10 @@ def compute_losses(policy, batch: Batch, stage: int, video_gen: VideoGenerator |
         start = batch.fast_start[rows][:, None]
         blocked = (cols >= start) | (batch.attention_mask[rows] == 0)  # FAST span to the end, and padding
         velocity, expert_out = policy.suffix_forward(sub, x_t, t, prefix_blocked=blocked)
+        # The foresight outputs do not see the action tokens (block-causal mask): the first copy's serve
+        # the video loss for every draw.
+        expert_out = expert_out[: len(robot_rows)]
+        rows = robot_rows
         if weights.flow_real_dims_only:
             slots = torch.tensor(sorted(policy.embodiment.action_reorder))
             losses["flow"] = F.mse_loss(velocity[..., slots], (noise - a)[..., slots])
