@@ -30,7 +30,13 @@ class ModelSize:
     vision tower with a 2×2 merger, an expert with the VLM's layer pattern)."""
     hidden: int = 64
     intermediate: int = 128
-    layer_types: tuple[str, ...] = (L, F)
+    # Two full-attention layers, not one: the images come before the instruction in the prompt
+    # (causal), so a VLM with a single full-attention layer hands the expert K/V in which no
+    # image token knows which block is named, and the expert's own single attention hop cannot
+    # both read the instruction and find its block. With L F L F the expert's first hop reads
+    # the instruction, its second finds the block (measured: with (L, F) the demo ignored its
+    # inputs; with (L, F, L, F) and everything else equal CE fell to 2.5 from 3).
+    layer_types: tuple[str, ...] = (L, F, L, F)
     heads: int = 2
     kv_heads: int = 1
     head_dim: int = 32

@@ -2,7 +2,8 @@
 
     python -m internvla_training demo --out DIR [--seed 0] [--train-episodes N] [--work DIR]
         [--stage0-steps N] [--stage1-steps N] [--stage2-steps N] [--batch B] [--threads 1]
-        [--early-frames 15 --early-weight W] [--flow-real-dims] [--absolute-actions]
+        [--early-frames 15 --early-weight W] [--no-flow-real-dims] [--flow-samples 4] [--layers LFLF]
+        [--delta-actions]
 
 Steps: expert episodes of the planar-arm task (internvla_training.sim: `--train-episodes` training
 episodes and 2 held-out-binding demo episodes, ROS 2 MCAP) → the MCAP dataset (the runtime's `[mcap]`
@@ -89,22 +90,24 @@ def parse(argv):
     p.add_argument("--vqa", type=int, default=200, help="VQA samples (1 per batch)")
     p.add_argument("--stage0-steps", type=int, default=100)
     p.add_argument("--stage1-steps", type=int, default=150)
-    p.add_argument("--stage2-steps", type=int, default=600)
+    p.add_argument("--stage2-steps", type=int, default=1200)
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--bf16", action="store_true")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--early-frames", type=int, default=15, help="frames from each episode start drawn more often")
     p.add_argument("--early-weight", type=int, default=1, help="how many times more (1: uniform frames)")
-    p.add_argument("--flow-real-dims", action="store_true",
-                   help="flow MSE over the arm's joints only (default: all 32 action slots, as the official loss)")
-    p.add_argument("--flow-samples", type=int, default=1,
+    p.add_argument("--flow-real-dims", action=argparse.BooleanOptionalAction, default=True,
+                   help="flow MSE over the arm's joints only (default; --no-flow-real-dims: all 32 action "
+                        "slots, as the official loss)")
+    p.add_argument("--flow-samples", type=int, default=4,
                    help="(t, noise) draws per robot sample in the flow loss (1: the official single draw)")
     p.add_argument("--layers", default=None,
                    help="layer pattern of the VLM and the expert, L = Gated DeltaNet, F = gated full attention "
                         "(default: the ModelSize default)")
-    p.add_argument("--absolute-actions", action="store_true",
-                   help="predict absolute joint targets (default: relative to the state, delta = true)")
+    p.add_argument("--delta-actions", action="store_true",
+                   help="predict the targets relative to the state (the runtime adds the state back); default: "
+                        "absolute joint targets, whose chunk ends at the named block's IK whatever the start")
     return p.parse_args(argv)
 
 
@@ -136,7 +139,7 @@ def main(argv=None) -> int:
     s.weights.flow_real_dims_only = args.flow_real_dims
     s.weights.flow_samples = args.flow_samples
     weighted = EarlyFramesWeighted(dataset, args.early_frames, args.early_weight)
-    trainer = Trainer(weighted, demo_embodiment(toml_text, delta=not args.absolute_actions), work, s, vqa=vqa)
+    trainer = Trainer(weighted, demo_embodiment(toml_text, delta=args.delta_actions), work, s, vqa=vqa)
     times = trainer.run_all()
     mcap = toml_text[toml_text.index("[mcap]"):]
     trainer.export(args.out, mcap)
@@ -152,7 +155,7 @@ def main(argv=None) -> int:
               "steps": {"stage0": args.stage0_steps, "stage1": args.stage1_steps, "stage2": args.stage2_steps},
               "lr": args.lr, "early_frames": args.early_frames, "early_weight": args.early_weight,
               "flow_real_dims_only": args.flow_real_dims,
-              "flow_samples": args.flow_samples, "layers": [str(x) for x in s.size.layer_types], "bf16": args.bf16, "delta_actions": not args.absolute_actions,
+              "flow_samples": args.flow_samples, "layers": [str(x) for x in s.size.layer_types], "bf16": args.bf16, "delta_actions": args.delta_actions,
               "skipped": dict(trainer.skips.counts),
               "seconds": {"episodes": round(t_episodes, 1), **{k: round(v, 1) for k, v in times.items()},
                           "total": round(time.perf_counter() - clock, 1)}}
