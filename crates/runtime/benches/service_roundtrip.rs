@@ -177,20 +177,12 @@ fn main() {
     let policy = Policy::load(&bundle, PolicyOptions::default()).unwrap();
     let mut one_view = obs.clone();
     one_view.views.truncate(1);
-    let direct: Vec<f64> = (0..n + 3)
-        .map(|i| {
-            let t = Instant::now();
-            policy
-                .infer_with(&one_view, &Noise::Seed(i as u64))
-                .unwrap();
-            t.elapsed().as_secs_f64() * 1e3
-        })
-        .skip(3)
-        .collect();
     let name = format!("internvla-bench/{}/e2e", std::process::id());
     let stop = AtomicBool::new(false);
     let (tx, rx) = std::sync::mpsc::channel();
-    let via: Vec<f64> = std::thread::scope(|s| {
+    // The two paths alternate call by call (in-process, then through the service, same noise
+    // seed), so a burst of load on the shared machine hits both alike.
+    let (direct, via): (Vec<f64>, Vec<f64>) = std::thread::scope(|s| {
         s.spawn(|| {
             let mut server = Server::open(ServerOptions::new(&name), 50, 32).unwrap();
             tx.send(()).unwrap();
@@ -200,22 +192,24 @@ fn main() {
         });
         rx.recv().unwrap();
         let client = ServiceClient::connect(&name, Duration::from_secs(60)).unwrap();
-        let ms = (0..n + 3)
+        let pairs: Vec<(f64, f64)> = (0..n + 3)
             .map(|i| {
+                let noise = Noise::Seed(i as u64);
                 let t = Instant::now();
-                client
-                    .infer(&one_view, Some(&Noise::Seed(i as u64)))
-                    .unwrap();
-                t.elapsed().as_secs_f64() * 1e3
+                policy.infer_with(&one_view, &noise).unwrap();
+                let direct_ms = t.elapsed().as_secs_f64() * 1e3;
+                let t = Instant::now();
+                client.infer(&one_view, Some(&noise)).unwrap();
+                (direct_ms, t.elapsed().as_secs_f64() * 1e3)
             })
             .skip(3)
             .collect();
         stop.store(true, Ordering::Relaxed);
-        ms
+        pairs.into_iter().unzip()
     });
     let (d, v) = (summary(direct), summary(via));
     println!(
-        "end to end, tiny_a15_f32, 1 view 224², {n} steps after 3 warm-up: in-process p50 {:.2} ms p99 {:.2} ms | through the service p50 {:.2} ms p99 {:.2} ms: +{:.3} ms at p50 ({:.3}×)",
+        "end to end, tiny_a15_f32, 1 view 224², {n} steps after 3 warm-up: in-process p50 {:.2} ms p99 {:.2} ms | through the service p50 {:.2} ms p99 {:.2} ms: {:+.3} ms at p50 ({:.3}×), calls alternating",
         d.0, d.1, v.0, v.1, v.0 - d.0, v.0 / d.0
     );
 }
