@@ -91,6 +91,8 @@ pub fn selected() -> Result<(&'static str, &'static str)> {
 pub enum Peak {
     /// AVX-512F f32 FMA (the f32 modes' ceiling).
     F32Avx512,
+    /// AVX2 + FMA f32 (the f32 ceiling where AVX-512 is absent).
+    F32Avx2,
     /// AMX `tdpbf16ps` (the fast mode's ceiling with AMX).
     Bf16Amx,
     /// AVX-512-BF16 `vdpbf16ps`.
@@ -102,6 +104,7 @@ pub enum Peak {
 pub fn peak_gflops(kind: Peak, threads: usize, ms: u64) -> Option<f64> {
     let kind = match kind {
         Peak::F32Avx512 => PeakKind::F32Avx512,
+        Peak::F32Avx2 => PeakKind::F32Avx2,
         Peak::Bf16Amx => PeakKind::Bf16Amx,
         Peak::Bf16Avx512 => PeakKind::Bf16Avx512,
     };

@@ -263,11 +263,23 @@ fn main() {
             runs.insert(mode.clone(), v);
         }
     }
+    // The ceilings of the instruction streams this CPU has: AVX-512 FMA, else AVX2 FMA for f32;
+    // AMX, else AVX-512-BF16, else (the portable bf16 kernel widens to f32) the f32 FMA for bf16.
+    let f32_kind = if cpu_kernels::peak_gflops(Peak::F32Avx512, 1, 1).is_some() {
+        (Peak::F32Avx512, "AVX-512 FMA")
+    } else {
+        (Peak::F32Avx2, "AVX2 FMA")
+    };
     let peak = |kind, t| cpu_kernels::peak_gflops(kind, t, 400).unwrap_or(f64::NAN);
-    let (f32_peak, f32_peak1) = (peak(Peak::F32Avx512, threads), peak(Peak::F32Avx512, 1));
-    let bf16_peak = cpu_kernels::peak_gflops(Peak::Bf16Amx, threads, 400)
-        .or_else(|| cpu_kernels::peak_gflops(Peak::Bf16Avx512, threads, 400))
-        .unwrap_or(f64::NAN);
+    let (f32_peak, f32_peak1) = (peak(f32_kind.0, threads), peak(f32_kind.0, 1));
+    let (bf16_peak, bf16_label) =
+        if let Some(p) = cpu_kernels::peak_gflops(Peak::Bf16Amx, threads, 400) {
+            (p, "AMX tdpbf16ps")
+        } else if let Some(p) = cpu_kernels::peak_gflops(Peak::Bf16Avx512, threads, 400) {
+            (p, "vdpbf16ps")
+        } else {
+            (f32_peak, "no bf16 instructions here: the f32 FMA peak")
+        };
     let check = preset_check();
     let _ = std::fs::remove_dir_all(&scratch);
 
@@ -279,8 +291,8 @@ fn main() {
     println!("\nInternVLA-A1.5-2B shapes, one control step on CPU, {threads} threads, 2 views 224×224, prompt {prompt_len} tokens");
     println!("weights: seeded random. Every number: best of {} runs after 1 warm-up, each side in its own process, same run (the machine is shared: noisy)", args.repeats);
     println!(
-        "measured peak here: f32 AVX-512 FMA {f32_peak:.0} GFLOP/s ({threads} threads; {f32_peak1:.0} on 1), bf16 {bf16_peak:.0} GFLOP/s ({})",
-        if cpu_kernels::peak_gflops(Peak::Bf16Amx, 1, 1).is_some() { "AMX tdpbf16ps" } else { "vdpbf16ps" }
+        "measured peak here: f32 {} {f32_peak:.0} GFLOP/s ({threads} threads; {f32_peak1:.0} on 1), bf16 {bf16_peak:.0} GFLOP/s ({bf16_label})",
+        f32_kind.1
     );
     println!("work model (linear + attention FLOPs): vision {:.0} GFLOP, prefix {:.0} GFLOP, expert step {:.0} GFLOP", work.vision / 1e9, work.prefix / 1e9, work.step / 1e9);
     let columns: Vec<(&str, Option<&Value>, f64)> = vec![

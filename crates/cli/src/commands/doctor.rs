@@ -83,6 +83,7 @@ pub fn cpu_report(peak: bool) -> Result<String> {
         )?;
         for (name, kind) in [
             ("AVX-512 f32 FMA", Peak::F32Avx512),
+            ("AVX2 f32 FMA", Peak::F32Avx2),
             ("AVX-512-BF16 vdpbf16ps", Peak::Bf16Avx512),
             ("AMX-BF16 tdpbf16ps", Peak::Bf16Amx),
         ] {

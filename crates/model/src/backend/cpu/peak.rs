@@ -11,6 +11,9 @@ use std::time::Instant;
 pub(crate) enum PeakKind {
     /// AVX-512F `vfmadd231ps` (f32, 32 FLOP per instruction).
     F32Avx512,
+    /// AVX2 + FMA `vfmadd231ps` on ymm (f32, 16 FLOP per instruction): the ceiling of CPUs
+    /// without AVX-512 (e.g. the AMD EPYC VMs CI and benchmarks may land on).
+    F32Avx2,
     /// AMX `tdpbf16ps` on three C tiles (16·16·32·2 FLOP per instruction).
     Bf16Amx,
     /// AVX-512-BF16 `vdpbf16ps` (64 FLOP per instruction).
@@ -23,6 +26,11 @@ pub(crate) fn gflops_one_thread(kind: PeakKind, ms: u64) -> Option<f64> {
     let available = match kind {
         #[cfg(target_arch = "x86_64")]
         PeakKind::F32Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+        #[cfg(target_arch = "x86_64")]
+        PeakKind::F32Avx2 => {
+            std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+        }
         PeakKind::Bf16Amx => Bf16Kernel::Amx.is_available(),
         PeakKind::Bf16Avx512 => Bf16Kernel::Avx512Bf16.is_available(),
         #[allow(unreachable_patterns)]
@@ -66,6 +74,12 @@ fn run_block(kind: PeakKind) -> f64 {
             (ITERS * 16 * 32) as f64
         }
         #[cfg(target_arch = "x86_64")]
+        PeakKind::F32Avx2 => {
+            // SAFETY: AVX2 and FMA were checked by the caller.
+            unsafe { fma_loop_avx2(ITERS) };
+            (ITERS * 12 * 16) as f64
+        }
+        #[cfg(target_arch = "x86_64")]
         PeakKind::Bf16Avx512 => {
             // SAFETY: AVX-512-BF16 was checked by the caller.
             unsafe { dpbf16_loop(ITERS) };
@@ -98,6 +112,21 @@ unsafe fn fma_loop(iters: u64) {
     std::hint::black_box(acc);
 }
 
+/// 12 independent FMA chains per iteration (of the 16 ymm registers; 2 hold the operands).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn fma_loop_avx2(iters: u64) {
+    use std::arch::x86_64::*;
+    let mut acc = [_mm256_set1_ps(0.0); 12];
+    let (a, b) = (_mm256_set1_ps(0.999_9), _mm256_set1_ps(1e-7));
+    for _ in 0..iters {
+        for v in acc.iter_mut() {
+            *v = _mm256_fmadd_ps(*v, a, b);
+        }
+    }
+    std::hint::black_box(acc);
+}
+
 /// 16 independent `vdpbf16ps` chains per iteration.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bf16")]
@@ -112,4 +141,25 @@ unsafe fn dpbf16_loop(iters: u64) {
         }
     }
     std::hint::black_box(acc);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_f32_ceiling_of_this_cpu_is_measured() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let avx2 = std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma");
+            let got = gflops_one_thread(PeakKind::F32Avx2, 20);
+            assert_eq!(got.is_some(), avx2);
+            if let Some(g) = got {
+                assert!(g > 1.0, "AVX2 FMA peak {g} GFLOP/s");
+            }
+            let avx512 = std::arch::is_x86_feature_detected!("avx512f");
+            assert_eq!(gflops_one_thread(PeakKind::F32Avx512, 20).is_some(), avx512);
+        }
+    }
 }
