@@ -42,7 +42,10 @@ PAD_SIDE = 36
 DECODE_STEPS = 4
 LOGIT_TOL = 1e-4
 GREEDY_MARGIN_MIN = 1e-3
-NOISE_FLOOR_MAX = 3e-5  # HF f32 vs float64 on the same inputs: the reference must stay 3x below LOGIT_TOL
+# HF f32 vs float64 on the same inputs: the reference must stay 2x below LOGIT_TOL. (3e-5 held on the
+# Intel (AVX-512) VMs; on an AMD EPYC (AVX2) VM torch's f32 GEMMs sum in another order and the pad
+# mode's floor measured 3.87e-5, which says nothing about the model's conditioning.)
+NOISE_FLOOR_MAX = 5e-5
 # A large tied embedding and a small final-norm multiplier keep logits O(1): with unit embeddings and
 # the default final norm, logits reach ~80 and HF's own f32 result is 1.2e-4 off its float64 one
 # (measured), so no f32 implementation could be held to 1e-4.
