@@ -33,6 +33,23 @@ fn noise_of(
     }
 }
 
+/// The observation (stamped now unless `stamp_ns` is given, which arms the service's staleness
+/// gate) and noise of one `infer` or `publish` call.
+fn request(
+    images: &Bound<'_, PyAny>,
+    state: &Bound<'_, PyAny>,
+    task: &Bound<'_, PyAny>,
+    noise: Option<&Bound<'_, PyAny>>,
+    seed: Option<&Bound<'_, PyAny>>,
+    stamp_ns: Option<u64>,
+) -> PyResult<(internvla_runtime::Observation, Option<Noise>)> {
+    let stamp = Some(stamp_ns.unwrap_or_else(service::now_ns));
+    Ok((
+        observation(images, state, task, stamp)?,
+        noise_of(noise, seed)?,
+    ))
+}
+
 fn wire_to_py(py: Python<'_>, c: WireChunk) -> PyResult<ActionChunk> {
     let extra = PyDict::new(py);
     extra.set_item("request_id", c.request_id)?;
@@ -69,13 +86,7 @@ impl ServiceClient {
         seed: Option<&Bound<'_, PyAny>>,
         stamp_ns: Option<u64>,
     ) -> PyResult<ActionChunk> {
-        let obs = observation(
-            images,
-            state,
-            task,
-            Some(stamp_ns.unwrap_or_else(service::now_ns)),
-        )?;
-        let noise = noise_of(noise, seed)?;
+        let (obs, noise) = request(images, state, task, noise, seed, stamp_ns)?;
         let chunk = py
             .detach(|| self.inner.infer(&obs, noise.as_ref()))
             .map_err(runtime)?;
@@ -96,13 +107,7 @@ impl ServiceClient {
         seed: Option<&Bound<'_, PyAny>>,
         stamp_ns: Option<u64>,
     ) -> PyResult<u64> {
-        let obs = observation(
-            images,
-            state,
-            task,
-            Some(stamp_ns.unwrap_or_else(service::now_ns)),
-        )?;
-        let noise = noise_of(noise, seed)?;
+        let (obs, noise) = request(images, state, task, noise, seed, stamp_ns)?;
         py.detach(|| self.inner.publish(&obs, noise.as_ref()))
             .map_err(runtime)
     }
