@@ -324,3 +324,35 @@ def test_reads_the_panda_fixture_episode():
     np.testing.assert_array_equal(ep.actions, np.stack([f.action for f in expected.frames]))
     assert ds[0]["images"]["image"].shape == (fx.HEIGHT, fx.WIDTH, 3) and ds[0]["task"] == fx.TASK
     assert ds[0]["actions"].shape == (50, 7)
+
+
+def test_decoded_frames_are_cached_per_episode_and_read_only(episodes, dataset):
+    """AlignedEpisode.image keeps decoded frames (LRU): the same array comes back, it cannot be
+    written through, and two episodes never share an entry (the key is the episode's serial)."""
+    a, b = dataset.episodes[0], dataset.episodes[1]
+    assert a.serial != b.serial
+    first = a.image("top", 3)
+    assert a.image("top", 3) is first and not first.flags.writeable
+    with pytest.raises(ValueError):
+        first[0, 0, 0] = 0
+    assert not np.array_equal(a.image("top", 0), b.image("top", 0))  # different scenes
+    # A re-read episode (a new object) decodes its own frames, equal to the first reading.
+    out, paths = episodes
+    again = EpisodeDataset.from_mcap(paths[:1], out / "embodiment.toml").episodes[0]
+    assert again.serial not in (a.serial, b.serial)
+    np.testing.assert_array_equal(again.image("top", 3), first)
+
+
+def test_demo_samples_label_the_target_place(dataset):
+    """The demo's subtask label is the named block's place from the episode metadata; early frames
+    are listed `weight` times; without metadata there is no subtask."""
+    from internvla_training.train.demo import DemoSamples, place_subtask
+    samples = DemoSamples(dataset, early=5, weight=3)
+    meta = dataset.episodes[0].metadata["episode"]
+    assert samples[0]["subtask"] == f"{meta['target_row']} {meta['target_column']}"
+    assert len(samples) == len(dataset) + 2 * 5 * len(dataset.episodes)
+    assert samples[len(dataset)]["frame"] == 0 and samples[len(dataset)]["episode"] == "train_00000"
+    assert "subtask" not in DemoSamples(dataset, subtask=False)[0]
+    assert place_subtask({}) is None and place_subtask({"episode": {"target_row": "far"}}) is None
+    with pytest.raises(ValueError, match="early-weight"):
+        DemoSamples(dataset, weight=0)

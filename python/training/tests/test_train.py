@@ -273,3 +273,21 @@ def test_demo_layer_pattern():
     for bad in ("", "LFX"):
         with pytest.raises(SystemExit, match="--layers"):
             layer_pattern(bad)
+
+
+def test_resize_with_pad_same_size_is_the_bilinear_result():
+    """A view already at the model's size skips the interpolation: bilinear with align_corners=False
+    at scale 1 samples the source pixels exactly, so the copy is bit-identical."""
+    from internvla_training.a15.processing import bilinear, resize_with_pad
+    img = torch.rand(3, 224, 224)
+    np.testing.assert_array_equal(resize_with_pad(img).numpy(), bilinear(img, (224, 224)).clamp(0, 1).numpy())
+
+
+def test_demo_size_overrides():
+    from internvla_training.train.demo import set_size
+    size = assets.ModelSize()
+    set_size(size, "hidden=128")
+    assert size.hidden == 128
+    for bad in ("hidden", "hidden=x", "layer_types=2", "nope=3"):
+        with pytest.raises(SystemExit, match="--size"):
+            set_size(size, bad)

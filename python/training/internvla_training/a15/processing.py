@@ -152,7 +152,9 @@ def resize_with_pad(img: torch.Tensor, height: int = IMAGE_SIZE, width: int = IM
     _, h, w = img.shape
     s = min(height / h, width / w)
     nh, nw = max(1, int(round(h * s))), max(1, int(round(w * s)))
-    resized = bilinear(img, (nh, nw), threads)
+    # Same size: bilinear with align_corners=False samples exactly the source pixels (weights 1, 0),
+    # so the copy is the same result without the interpolation pass.
+    resized = img if (nh, nw) == (h, w) else bilinear(img, (nh, nw), threads)
     out = torch.zeros((img.shape[0], height, width), dtype=torch.float32)
     top, left = (height - nh) // 2, (width - nw) // 2
     out[:, top:top + nh, left:left + nw] = resized

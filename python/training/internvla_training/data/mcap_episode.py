@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import bisect
 import io
+import itertools
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,6 +38,14 @@ from ..episodes import images as image_codecs
 IMAGE_TYPES = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image")
 VECTOR_TYPES = ("sensor_msgs/msg/JointState", "trajectory_msgs/msg/JointTrajectory",
                 "std_msgs/msg/Float64MultiArray")
+
+
+# Decoded frames kept across `AlignedEpisode.image` calls, least recently used out first: 8192
+# frames of 224² RGB are 1.2 GB. Keyed by a serial number each episode object draws once (not
+# id(), which a later object may reuse); an entry of a dropped episode only ages out.
+DECODED_FRAMES = 8192
+_DECODED: OrderedDict = OrderedDict()
+_EPISODE_SERIAL = itertools.count()
 
 
 class EpisodeError(ValueError):
@@ -59,6 +69,7 @@ class AlignedEpisode:
     instructions: list[str]                  # (T,)
     metadata: dict[str, dict[str, str]]
     skipped: dict[str, int] = field(default_factory=dict)  # reason → grid times skipped
+    serial: int = field(default_factory=lambda: next(_EPISODE_SERIAL), compare=False, repr=False)
 
     @property
     def name(self) -> str:
@@ -68,7 +79,22 @@ class AlignedEpisode:
         return len(self.stamps_ns)
 
     def image(self, camera: str, k: int) -> np.ndarray:
-        """Frame k of `camera` as RGB uint8 (H, W, 3)."""
+        """Frame k of `camera` as RGB uint8 (H, W, 3), read-only; the last `DECODED_FRAMES` decoded
+        frames of the process are kept (a training sample decodes its two views and five clip
+        frames, and neighbouring samples share most of them)."""
+        key = (self.serial, camera, k)
+        cached = _DECODED.get(key)
+        if cached is not None:
+            _DECODED.move_to_end(key)
+            return cached
+        frame = self._decode(camera, k)
+        frame.flags.writeable = False
+        _DECODED[key] = frame
+        while len(_DECODED) > DECODED_FRAMES:
+            _DECODED.popitem(last=False)
+        return frame
+
+    def _decode(self, camera: str, k: int) -> np.ndarray:
         encoded = self.cameras[camera][k]
         try:
             if encoded[0] == "compressed":

@@ -18,6 +18,7 @@ on a shared 2-core machine one thread was several times faster per step than two
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 import sys
@@ -50,26 +51,48 @@ def demo_embodiment(toml_text: str, delta: bool = True) -> a15.Embodiment:
                           action_gripper=[], clip_to_stats=bool(d["action"].get("clip_to_stats", False)))
 
 
-class EarlyFramesWeighted:
-    """The dataset with each episode's first `early` frames listed `weight` times: an expert episode
-    reaches its block in ~10-15 frames and then holds still, so uniform frames are mostly
-    "stay put" chunks, while the closed loop and `infer` judge the chunk from the start pose.
-    weight 1 (the default): the dataset as it is. (Measured 2026-12-16: weight 4 alone did not make
-    the policy use the images or the instruction; see the trainer branch's notes.)"""
+def place_subtask(metadata: dict) -> str | None:
+    """The subtask label of a simulator episode: the named block's place, "{row} {column}" ("far
+    left"), from the episode's MCAP metadata record (sim/episodes.py writes target_row and
+    target_column). None for an episode without them (no subtask label then)."""
+    record = metadata.get("episode", {})
+    row, column = record.get("target_row"), record.get("target_column")
+    return f"{row} {column}" if row and column else None
 
-    def __init__(self, dataset, early: int, weight: int):
+
+class DemoSamples:
+    """The dataset as the demo trains on it.
+
+    - `subtask`: each sample carries its episode's `place_subtask` as the subtask label. In the
+      official layout the assistant turn is then "{subtask}; {FAST}" (for `subtask_prob` of the
+      samples), so the CE asks the generation prompt's last token, which the expert reads at
+      inference, for the named block's place: a direct label for the colour-to-place binding the
+      policy has to learn (without it the tiny policy reached the named block no more often than a
+      random block after 1200 steps, measured 2026-12-23).
+    - `early`, `weight`: each episode's first `early` frames listed `weight` times (an expert episode
+      reaches its block in ~10-15 frames and then holds still, so uniform frames are mostly "stay
+      put" chunks). weight 1 (the default): the dataset as it is (weight 4 alone did not help,
+      2026-12-16)."""
+
+    def __init__(self, dataset, early: int = 15, weight: int = 1, subtask: bool = True):
         if weight < 1:
             raise ValueError(f"--early-weight {weight}: must be at least 1")
         self.dataset = dataset
         self.order = list(range(len(dataset)))
         if weight > 1:
             self.order += [i for i, ref in enumerate(dataset.index) if ref.frame < early] * (weight - 1)
+        self.subtasks = [place_subtask(ep.metadata) if subtask else None for ep in dataset.episodes]
 
     def __len__(self) -> int:
         return len(self.order)
 
     def __getitem__(self, i: int) -> dict:
-        return self.dataset[self.order[i]]
+        index = self.order[i]
+        sample = self.dataset[index]
+        subtask = self.subtasks[self.dataset.index[index].episode]
+        if subtask:
+            sample["subtask"] = subtask
+        return sample
 
 
 def layer_pattern(text: str) -> tuple[str, ...]:
@@ -79,6 +102,15 @@ def layer_pattern(text: str) -> tuple[str, ...]:
     if not text or bad:
         raise SystemExit(f"--layers {text!r}: expected a string of L (Gated DeltaNet) and F (full attention)")
     return tuple(names[c] for c in text.upper())
+
+
+def set_size(size, item: str) -> None:
+    """One `--size FIELD=VALUE` override of an integer ModelSize field."""
+    name, _, value = item.partition("=")
+    fields = {f.name for f in dataclasses.fields(size) if f.type in ("int", int)}
+    if name not in fields or not value.strip().isdigit():
+        raise SystemExit(f"--size {item!r}: expected FIELD=INTEGER with FIELD one of {sorted(fields)}")
+    setattr(size, name, int(value))
 
 
 def parse(argv):
@@ -105,6 +137,17 @@ def parse(argv):
     p.add_argument("--layers", default=None,
                    help="layer pattern of the VLM and the expert, L = Gated DeltaNet, F = gated full attention "
                         "(default: the ModelSize default)")
+    p.add_argument("--subtask", action=argparse.BooleanOptionalAction, default=True,
+                   help="label each sample with its target's place (\"far left\") as the subtask text "
+                        "(default; --no-subtask: FAST tokens only)")
+    p.add_argument("--subtask-prob", type=float, default=0.5,
+                   help="share of the robot samples whose assistant turn carries the subtask")
+    p.add_argument("--stage1-subtask-prob", type=float, default=1.0,
+                   help="the same in stage 1 (CE only, the expert is not trained there)")
+    p.add_argument("--vqa-per-batch", type=int, default=1, help="VQA samples in each batch")
+    p.add_argument("--size", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a ModelSize width or depth (hidden, intermediate, heads, head_dim, vision_hidden, "
+                        "vision_depth, vision_heads, expert_hidden, …); repeatable")
     p.add_argument("--delta-actions", action="store_true",
                    help="predict the targets relative to the state (the runtime adds the state back); default: "
                         "absolute joint targets, whose chunk ends at the named block's IK whatever the start")
@@ -133,12 +176,17 @@ def main(argv=None) -> int:
     s = TrainSettings(seed=args.seed)
     if args.layers:
         s.size.layer_types = layer_pattern(args.layers)
+    for item in args.size:
+        set_size(s.size, item)
     for sched, steps in ((s.stage0, args.stage0_steps), (s.stage1, args.stage1_steps), (s.stage2, args.stage2_steps)):
         sched.steps, sched.batch_size, sched.bf16 = steps, args.batch, args.bf16
     s.stage1.lr = s.stage2.lr = args.lr
     s.weights.flow_real_dims_only = args.flow_real_dims
     s.weights.flow_samples = args.flow_samples
-    weighted = EarlyFramesWeighted(dataset, args.early_frames, args.early_weight)
+    s.subtask_prob = args.subtask_prob
+    s.stage1_subtask_prob = args.stage1_subtask_prob
+    s.vqa_per_batch = args.vqa_per_batch
+    weighted = DemoSamples(dataset, args.early_frames, args.early_weight, subtask=args.subtask)
     trainer = Trainer(weighted, demo_embodiment(toml_text, delta=args.delta_actions), work, s, vqa=vqa)
     times = trainer.run_all()
     mcap = toml_text[toml_text.index("[mcap]"):]
@@ -155,7 +203,10 @@ def main(argv=None) -> int:
               "steps": {"stage0": args.stage0_steps, "stage1": args.stage1_steps, "stage2": args.stage2_steps},
               "lr": args.lr, "early_frames": args.early_frames, "early_weight": args.early_weight,
               "flow_real_dims_only": args.flow_real_dims,
-              "flow_samples": args.flow_samples, "layers": [str(x) for x in s.size.layer_types], "bf16": args.bf16, "delta_actions": args.delta_actions,
+              "flow_samples": args.flow_samples, "subtask": args.subtask,
+              "subtask_prob": args.subtask_prob,
+              "stage1_subtask_prob": args.stage1_subtask_prob, "vqa_per_batch": args.vqa_per_batch, "layers": [str(x) for x in s.size.layer_types],
+              "size": dataclasses.asdict(s.size), "bf16": args.bf16, "delta_actions": args.delta_actions,
               "skipped": dict(trainer.skips.counts),
               "seconds": {"episodes": round(t_episodes, 1), **{k: round(v, 1) for k, v in times.items()},
                           "total": round(time.perf_counter() - clock, 1)}}

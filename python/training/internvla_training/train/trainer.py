@@ -36,7 +36,11 @@ class TrainSettings:
     stage2: loop.Schedule = dataclasses.field(default_factory=lambda: loop.Schedule(steps=300, lr=1e-3))
     weights: LossWeights = dataclasses.field(default_factory=LossWeights)
     vqa_per_batch: int = 1  # robot : VQA = (batch − this) : this, when VQA samples are given
-    subtask_prob: float = 0.5
+    subtask_prob: float = 0.5  # share of robot samples whose assistant turn carries their subtask (stage 2)
+    # The same in stage 1 (CE only): there the expert, which reads the subtask text when it is in
+    # the prefix but never has it at inference (spec §5's train/test asymmetry), is not trained, so
+    # every sample can carry the label.
+    stage1_subtask_prob: float = 0.5
     fast_vocab: int = 1024
     fast_scale: float = 10.0
     wan_dir: Path | None = None  # a diffusers Wan directory; None: the tiny one, trained in stage 0
@@ -160,6 +164,7 @@ class Trainer:
 
     def policy_stage(self, stage: int) -> list[dict]:
         schedule = self.s.stage1 if stage == 1 else self.s.stage2
+        self.batcher.subtask_prob = self.s.stage1_subtask_prob if stage == 1 else self.s.subtask_prob
         net = self.policy.net
         net.train()
         net.model.learnable_tokens.requires_grad_(not self.policy.config["freeze_learnable_tokens"])
