@@ -353,6 +353,10 @@ def test_demo_samples_label_the_target_place(dataset):
     assert len(samples) == len(dataset) + 2 * 5 * len(dataset.episodes)
     assert samples[len(dataset)]["frame"] == 0 and samples[len(dataset)]["episode"] == "train_00000"
     assert "subtask" not in DemoSamples(dataset, subtask=False)[0]
+    first = DemoSamples(dataset, first_frames=2)
+    assert len(first) == 2 * len(dataset.episodes) and {first[i]["frame"] for i in range(len(first))} == {0, 1}
+    with pytest.raises(ValueError, match="first-frames"):
+        DemoSamples(dataset, first_frames=-1)
     assert place_subtask({}) is None and place_subtask({"episode": {"target_row": "far"}}) is None
     with pytest.raises(ValueError, match="early-weight"):
         DemoSamples(dataset, weight=0)

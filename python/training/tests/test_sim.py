@@ -285,3 +285,20 @@ def test_closed_loop_stops_a_trial_on_non_finite_commands():
     summary = closed_loop.run(None, trials=2, seed=0, policy=NanPolicy(), executed_horizon=5)
     assert summary["success_rate"] == 0.0
     assert all(t["steps"] == 0 and "commanded [nan, nan] at step 0" in t["error"] for t in summary["per_trial"])
+
+
+def test_scene_block_counts():
+    """`blocks=(lo, hi)` bounds the blocks per scene; the default draw is unchanged (same scenes for
+    the same seed); (1, 1) leaves only the target, also for the held-out split."""
+    from internvla_training.sim.scene import BLOCKS, sample_scene
+    for seed in range(20):
+        default = sample_scene(np.random.default_rng(seed))
+        assert sample_scene(np.random.default_rng(seed), "train", BLOCKS) == default
+        assert 2 <= len(default.blocks) <= 3
+        for split in ("train", "heldout"):
+            single = sample_scene(np.random.default_rng(seed), split, (1, 1))
+            assert len(single.blocks) == 1 and single.target == 0
+            assert single.heldout == (split == "heldout")
+    for bad in ((0, 2), (3, 2), (1, 5)):
+        with pytest.raises(ValueError, match="blocks"):
+            sample_scene(np.random.default_rng(0), "train", bad)

@@ -291,3 +291,17 @@ def test_demo_size_overrides():
     for bad in ("hidden", "hidden=x", "layer_types=2", "nope=3"):
         with pytest.raises(SystemExit, match="--size"):
             set_size(size, bad)
+
+
+def test_sincos_position_table():
+    """The vision tower's initial position table: [side², dim], rows in the first half of the
+    channels and columns in the second, entries in [-1, 1], every grid cell distinct."""
+    table = assets.sincos_position_table(16, 48)
+    assert table.shape == (256, 48) and table.abs().max() <= 1.0
+    grid = table.view(16, 16, 48)
+    torch.testing.assert_close(grid[:, 0, :24], grid[:, 7, :24])  # the row half ignores the column
+    torch.testing.assert_close(grid[0, :, 24:], grid[9, :, 24:])  # and the column half the row
+    assert torch.cdist(table, table).add(torch.eye(256) * 10).min() > 0.05
+    assert assets.sincos_position_table(4, 6)[:, 4:].abs().sum() == 0  # spare channels stay zero
+    with pytest.raises(ValueError):
+        assets.sincos_position_table(4, 3)

@@ -25,7 +25,7 @@ import numpy as np
 from ..episodes import CameraStream, Episode, Frame, JointStream, Layout, T0_NS, grid, write_ros2_episode
 from ..episodes.mapfile import mcap_map
 from .arm import load_arm
-from .scene import SPLITS
+from .scene import BLOCKS, SPLITS
 from .sim import CAMERAS, RATE_HZ, PlanarArmSim
 
 EPISODE_STEPS = 40
@@ -78,10 +78,10 @@ def episode_seed(seed: int, index: int, split: str) -> int:
 
 
 def expert_episode(seed: int, split: str = "train", steps: int = EPISODE_STEPS, t0_ns: int = T0_NS,
-                   sim: PlanarArmSim | None = None) -> Episode:
+                   sim: PlanarArmSim | None = None, blocks: tuple[int, int] = BLOCKS) -> Episode:
     """One expert demonstration: reset with `seed`, then `steps` frames of (observe, command, step)."""
     sim = sim or PlanarArmSim()
-    obs = sim.reset(seed, split=split)
+    obs = sim.reset(seed, split=split, blocks=blocks)
     names = sim.arm.joint_names
     frames = []
     for stamp in grid(steps, sim.rate_hz, t0_ns):
@@ -118,9 +118,9 @@ def _write_atomic(path: Path, write) -> Path:
 
 
 def generate_episodes(out_dir: str | Path, n: int, seed: int, split: str = "train",
-                      steps: int = EPISODE_STEPS, progress=None) -> list[Path]:
+                      steps: int = EPISODE_STEPS, progress=None, blocks: tuple[int, int] = BLOCKS) -> list[Path]:
     """Writes `n` expert episodes `{split}_{k:05d}.mcap` and `embodiment.toml` into `out_dir`;
-    returns the episode paths. Reproducible: the same (n, seed, split) gives the same files."""
+    returns the episode paths. Reproducible: the same (n, seed, split, blocks) gives the same files."""
     if split not in SPLITS:
         raise ValueError(f"split {split!r} is not one of {SPLITS}")
     if n < 0:
@@ -131,7 +131,7 @@ def generate_episodes(out_dir: str | Path, n: int, seed: int, split: str = "trai
     _write_atomic(out / "embodiment.toml", lambda p: p.write_text(embodiment_toml(sim.arm.joint_names)))
     paths = []
     for k in range(n):
-        ep = expert_episode(episode_seed(seed, k, split), split, steps, T0_NS + k * EPISODE_SPACING_NS, sim)
+        ep = expert_episode(episode_seed(seed, k, split), split, steps, T0_NS + k * EPISODE_SPACING_NS, sim, blocks)
         paths.append(_write_atomic(out / f"{split}_{k:05d}.mcap", lambda p: write_ros2_episode(p, ep, layout=LAYOUT)))
         if progress:
             progress(k + 1, n)

@@ -80,14 +80,22 @@ def places() -> list[tuple[str, str]]:
     return [(c, r) for r in ROWS for c in COLUMNS]
 
 
-def sample_scene(rng: np.random.Generator, split: str = "train") -> Scene:
+BLOCKS = (2, 3)  # blocks per scene, uniform between these (inclusive)
+
+
+def sample_scene(rng: np.random.Generator, split: str = "train", blocks: tuple[int, int] = BLOCKS) -> Scene:
     """A random scene. split="train": the target's binding is not held out; split="heldout": the
-    target is a held-out binding (chosen uniformly among them)."""
+    target is a held-out binding (chosen uniformly among them). `blocks`: (fewest, most) blocks on
+    the table; (1, 1) gives scenes whose target is the only block (the instruction then names what
+    the image already shows: a curriculum's easy case)."""
     if split not in SPLITS:
         raise ValueError(f"split {split!r} is not one of {SPLITS}")
+    lo, hi = blocks
+    if not 1 <= lo <= hi <= len(COLOURS):
+        raise ValueError(f"blocks {blocks}: expected 1 <= fewest <= most <= {len(COLOURS)} (one block per colour)")
     all_places = places()
     while True:
-        n_blocks = int(rng.integers(2, 4))
+        n_blocks = int(rng.integers(lo, hi + 1))
         chosen = rng.choice(len(all_places), size=n_blocks, replace=False)
         colours = rng.choice(list(COLOURS), size=n_blocks, replace=False)
         if split == "heldout":

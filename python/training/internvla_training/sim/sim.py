@@ -28,7 +28,7 @@ import numpy as np
 
 from .arm import PlanarArm, load_arm
 from .render import SceneRenderer
-from .scene import SUCCESS_RADIUS, Scene, sample_scene
+from .scene import BLOCKS, SUCCESS_RADIUS, Scene, sample_scene
 
 RATE_HZ = 10.0
 GAIN = 0.25
@@ -73,9 +73,9 @@ class PlanarArmSim:
         return self.arm.velocity * self.dt
 
     def reset(self, seed: int | None = None, *, split: str = "train", scene: Scene | None = None,
-              q0=None) -> Observation:
+              q0=None, blocks: tuple[int, int] = BLOCKS) -> Observation:
         rng = np.random.default_rng(seed)
-        self.scene = scene if scene is not None else sample_scene(rng, split)
+        self.scene = scene if scene is not None else sample_scene(rng, split, blocks)
         if q0 is None:
             q0 = self._start_pose(rng)
         q0 = np.asarray(q0, np.float64)

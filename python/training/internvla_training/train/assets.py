@@ -122,6 +122,28 @@ def task_corpus(texts: list[str], seed: int) -> list[str]:
     return lines
 
 
+def sincos_position_table(side: int, dim: int, period: float = 100.0) -> torch.Tensor:
+    """[side², dim] 2-D sine-cosine positions (row-major grid, as the vision tower's table): the first
+    half of the channels encodes the row, the second the column, each as sin/cos pairs at
+    frequencies 1 … 1/period (MAE's table with a period that suits a 16-wide grid). Entries in
+    [-1, 1], about the patch embedding's scale; smooth, so the tower's bilinear interpolation to
+    smaller grids keeps it."""
+    quarter = dim // 4
+    if quarter == 0:
+        raise ValueError(f"position table width {dim}: needs at least 4 channels")
+    freqs = period ** (-torch.arange(quarter, dtype=torch.float64) / max(1, quarter - 1))
+    coords = torch.arange(side, dtype=torch.float64)
+    rows, cols = torch.meshgrid(coords, coords, indexing="ij")
+    parts = []
+    for c in (rows.reshape(-1), cols.reshape(-1)):
+        angle = c[:, None] * freqs[None, :]
+        parts += [angle.sin(), angle.cos()]
+    table = torch.cat(parts, dim=1)
+    if table.shape[1] < dim:  # dim not a multiple of 4: the spare channels stay zero
+        table = torch.cat([table, torch.zeros(side * side, dim - table.shape[1], dtype=table.dtype)], dim=1)
+    return table.float()
+
+
 def build_policy(size: ModelSize, tokenizer_dir: Path, vlm_dir: Path, embodiment: a15.Embodiment, stats: dict,
                  wan_dim: int, seed: int) -> a15.A15Policy:
     """A freshly initialised f32 policy (transformers' own init, seeded) whose vlm/ assets are written
@@ -147,4 +169,11 @@ def build_policy(size: ModelSize, tokenizer_dir: Path, vlm_dir: Path, embodiment
     net = a15.build_net(policy_cfg, vlm_cfg, rows, wan_dim)
     with torch.no_grad():  # small foresight tokens; the rest keeps transformers' init
         net.model.learnable_tokens.normal_(0.0, 0.02)
+        # The vision tower's learned position table: a 2-D sine-cosine table instead of N(0, 0.02).
+        # At N(0, 0.02) the position signal is ~25× below the patch embedding (rms ~0.5 over
+        # 1176 pixel inputs) and its gradient ~1e-6, so a tiny tower trained from scratch never
+        # tells the LM where a block is (measured: with one block on the table, the VLM named
+        # its row at chance after 800 CE steps).
+        pos = net.model.qwen3_5_with_expert.qwen3_5.model.visual.pos_embed.weight
+        pos.copy_(sincos_position_table(int(round(pos.shape[0] ** 0.5)), pos.shape[1]))
     return a15.A15Policy(net.train(), policy_cfg, vlm_cfg, embodiment, stats, vlm_dir)

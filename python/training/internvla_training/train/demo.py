@@ -32,6 +32,7 @@ from .. import a15
 from .trainer import Trainer, TrainSettings
 
 DEMO_HELDOUT_EPISODES = 2
+SINGLE_BLOCK_SEED_OFFSET = 1_000_003
 
 
 def demo_embodiment(toml_text: str, delta: bool = True) -> a15.Embodiment:
@@ -72,15 +73,21 @@ class DemoSamples:
     - `early`, `weight`: each episode's first `early` frames listed `weight` times (an expert episode
       reaches its block in ~10-15 frames and then holds still, so uniform frames are mostly "stay
       put" chunks). weight 1 (the default): the dataset as it is (weight 4 alone did not help,
-      2026-12-16)."""
+      2026-12-16).
+    - `first_frames` > 0: only each episode's first frames. Later frames hand the policy a shortcut:
+      the binned state in the prompt says where the arm is going (a held arm sits on its block), so
+      a tiny VLM trained on every frame learned to predict from the state and never from its images
+      (measured 2026-12-23: swapping the images moved the logits by 0.003, the state by 4.1)."""
 
-    def __init__(self, dataset, early: int = 15, weight: int = 1, subtask: bool = True):
+    def __init__(self, dataset, early: int = 15, weight: int = 1, subtask: bool = True, first_frames: int = 0):
         if weight < 1:
             raise ValueError(f"--early-weight {weight}: must be at least 1")
+        if first_frames < 0:
+            raise ValueError(f"--first-frames {first_frames}: must be 0 (every frame) or more")
         self.dataset = dataset
-        self.order = list(range(len(dataset)))
+        self.order = [i for i, ref in enumerate(dataset.index) if not first_frames or ref.frame < first_frames]
         if weight > 1:
-            self.order += [i for i, ref in enumerate(dataset.index) if ref.frame < early] * (weight - 1)
+            self.order += [i for i in self.order if dataset.index[i].frame < early] * (weight - 1)
         self.subtasks = [place_subtask(ep.metadata) if subtask else None for ep in dataset.episodes]
 
     def __len__(self) -> int:
@@ -119,6 +126,9 @@ def parse(argv):
     p.add_argument("--work", type=Path, help="episodes, logs, checkpoints (default OUT.work)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--train-episodes", type=int, default=160)
+    p.add_argument("--single-block-episodes", type=int, default=0,
+                   help="extra training episodes whose scene holds only the named block: the place can be "
+                        "read from the image alone, an easy case next to the colour-to-place binding")
     p.add_argument("--vqa", type=int, default=200, help="VQA samples (1 per batch)")
     p.add_argument("--stage0-steps", type=int, default=100)
     p.add_argument("--stage1-steps", type=int, default=150)
@@ -127,6 +137,8 @@ def parse(argv):
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--bf16", action="store_true")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--first-frames", type=int, default=0,
+                   help="train on each episode's first N frames only (0: every frame)")
     p.add_argument("--early-frames", type=int, default=15, help="frames from each episode start drawn more often")
     p.add_argument("--early-weight", type=int, default=1, help="how many times more (1: uniform frames)")
     p.add_argument("--flow-real-dims", action=argparse.BooleanOptionalAction, default=True,
@@ -166,6 +178,9 @@ def main(argv=None) -> int:
     work = args.work or args.out.with_name(args.out.name + ".work")
     episodes = work / "episodes"
     train_paths = generate_episodes(episodes / "train", args.train_episodes, args.seed, "train")
+    if args.single_block_episodes:  # their own seed stream: never the same scenes as the others
+        train_paths += generate_episodes(episodes / "single_block", args.single_block_episodes,
+                                         args.seed + SINGLE_BLOCK_SEED_OFFSET, "train", blocks=(1, 1))
     held_paths = generate_episodes(episodes / "heldout", DEMO_HELDOUT_EPISODES, args.seed, "heldout")
     toml_text = (episodes / "train" / "embodiment.toml").read_text()
     t_episodes = time.perf_counter() - clock
@@ -186,7 +201,8 @@ def main(argv=None) -> int:
     s.subtask_prob = args.subtask_prob
     s.stage1_subtask_prob = args.stage1_subtask_prob
     s.vqa_per_batch = args.vqa_per_batch
-    weighted = DemoSamples(dataset, args.early_frames, args.early_weight, subtask=args.subtask)
+    weighted = DemoSamples(dataset, args.early_frames, args.early_weight, subtask=args.subtask,
+                           first_frames=args.first_frames)
     trainer = Trainer(weighted, demo_embodiment(toml_text, delta=args.delta_actions), work, s, vqa=vqa)
     times = trainer.run_all()
     mcap = toml_text[toml_text.index("[mcap]"):]
@@ -198,10 +214,11 @@ def main(argv=None) -> int:
     (args.out / "training").mkdir(exist_ok=True)
     for name in ("losses.csv", "losses.png", "skipped.json"):
         shutil.copyfile(work / name, args.out / "training" / name)
-    report = {"seed": args.seed, "train_episodes": args.train_episodes, "train_samples": len(dataset),
+    report = {"seed": args.seed, "train_episodes": args.train_episodes,
+              "single_block_episodes": args.single_block_episodes, "train_samples": len(dataset),
               "dataset": dataset.report(), "vqa_samples": len(vqa), "batch": args.batch, "threads": args.threads,
               "steps": {"stage0": args.stage0_steps, "stage1": args.stage1_steps, "stage2": args.stage2_steps},
-              "lr": args.lr, "early_frames": args.early_frames, "early_weight": args.early_weight,
+              "lr": args.lr, "first_frames": args.first_frames, "early_frames": args.early_frames, "early_weight": args.early_weight,
               "flow_real_dims_only": args.flow_real_dims,
               "flow_samples": args.flow_samples, "subtask": args.subtask,
               "subtask_prob": args.subtask_prob,
