@@ -391,3 +391,20 @@ fn scratch(name: &str) -> PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
+
+#[test]
+fn state_is_padded_to_the_configured_width_not_to_32() {
+    // A config with max_state_dim 2 (a 2-joint arm) bins exactly its two values, as the official
+    // processor does with the config's width; 32 is only the default.
+    let state = vec![0.3_f32, -0.6];
+    let narrow = A15Prompt::new("reach", state.clone()).with_max_state_dim(2);
+    let text = narrow.user_text(None).expect("user text");
+    let expected = format!("State: {}", format_state(&state_bins(&state, 2).unwrap()));
+    assert!(text.ends_with(&expected), "{text}");
+    assert_eq!(state_bins(&state, 2).unwrap().len(), 2);
+    let default = A15Prompt::new("reach", state.clone()).user_text(None).unwrap();
+    assert!(default.ends_with(&format!(
+        "State: {}",
+        format_state(&state_bins(&state, MAX_STATE_DIM).unwrap())
+    )));
+}

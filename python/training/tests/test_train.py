@@ -7,6 +7,7 @@ an exported bundle loads in Rust (`validate`, through `internvla`) with actions 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -242,9 +243,11 @@ def rust_module_or_skip():
 
 def test_export_loads_in_rust_with_matching_actions(setup, tmp_path):
     """A short stage-2 run exported in the official layout; `validate` (Rust through `internvla` vs
-    the PyTorch reference on the bundle as loaded from disk) passes at 1e-4 on every tap."""
+    the PyTorch reference on the bundle as loaded from disk) passes at 1e-4 on every tap, the prompt
+    ids included. The config's max_state_dim is 3, not the official 32: the runtime must pad the
+    state to the config's width (it once padded to 32 whatever the config said)."""
     rust_module_or_skip()
-    s = TrainSettings(size=SIZE)
+    s = TrainSettings(size=dataclasses.replace(SIZE, max_state_dim=3))
     for sched in (s.stage0, s.stage1, s.stage2):
         sched.steps, sched.batch_size, sched.warmup = 2, 2, 1
     trainer = Trainer(setup["data"], setup["emb"], tmp_path / "work", s)

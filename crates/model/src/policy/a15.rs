@@ -306,7 +306,8 @@ impl A15Policy {
             .collect::<Result<Vec<_>, _>>()?;
         let prompt = A15Prompt::new(task, state.clone())
             .with_mode(mode.as_str())
-            .with_view_mask(valid);
+            .with_view_mask(valid)
+            .with_max_state_dim(width);
         let ids = self.prompts.eval(&prompt)?.input_ids;
         let scanned = MultimodalPrompt::scan(&ids, self.image_tokens, &patches, &self.visual)?;
         Ok(PolicyInputs {

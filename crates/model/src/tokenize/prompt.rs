@@ -91,6 +91,13 @@ impl A15Prompt {
         self
     }
 
+    /// Pads the state to `max_state_dim` values before binning (the policy config's
+    /// `max_state_dim`; the official processor pads to the config's value, not to 32).
+    pub fn with_max_state_dim(mut self, max_state_dim: usize) -> Self {
+        self.max_state_dim = max_state_dim;
+        self
+    }
+
     /// Sets the language memory.
     pub fn with_language_memory(mut self, memory: impl Into<String>) -> Self {
         self.language_memory = Some(memory.into());

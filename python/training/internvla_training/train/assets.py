@@ -52,6 +52,10 @@ class ModelSize:
     expert_hidden: int = 48
     expert_intermediate: int = 96
     vocab: int = 600  # BPE merges budget before the special tokens
+    # The state is zero-padded to this many values before binning (config.json `max_state_dim`;
+    # the official 32). Each padded value is three prompt tokens, so a 2-joint arm at 32 carries
+    # 90 tokens of zeros.
+    max_state_dim: int = 32
 
     def text_config(self, vocab_size: int) -> dict:
         return dict(vocab_size=vocab_size, hidden_size=self.hidden, intermediate_size=self.intermediate,
@@ -148,6 +152,9 @@ def build_policy(size: ModelSize, tokenizer_dir: Path, vlm_dir: Path, embodiment
                  wan_dim: int, seed: int) -> a15.A15Policy:
     """A freshly initialised f32 policy (transformers' own init, seeded) whose vlm/ assets are written
     to `vlm_dir`; the same object the reference runs at eval time."""
+    if size.max_state_dim < embodiment.state_dim:
+        raise ValueError(f"max_state_dim {size.max_state_dim} is below the embodiment's {embodiment.state_dim} "
+                         f"state values: the prompt would cut the state")
     tok_len = len(json.loads((tokenizer_dir / "tokenizer.json").read_text())["model"]["vocab"])
     text = size.text_config(vocab_size=tok_len + len(SPECIAL) + len(NON_SPECIAL))
     vlm_cfg = a15.write_vlm_assets(text, size.vision_config(), size.processor_config(), vlm_dir, tokenizer_dir)
@@ -160,6 +167,7 @@ def build_policy(size: ModelSize, tokenizer_dir: Path, vlm_dir: Path, embodiment
     policy_cfg.update({
         "action_expert_hidden_size": size.expert_hidden, "action_expert_intermediate_size": size.expert_intermediate,
         "dtype": "float32", "action_token_min": action_min, "action_token_max": action_max,
+        "max_state_dim": size.max_state_dim,
         "input_features": {"observation.state": {"type": "STATE", "shape": [embodiment.state_dim]},
                            **{f"observation.images.image{i}": {"type": "VISUAL", "shape": [3, 224, 224]}
                               for i in range(len(embodiment.cameras))}},
