@@ -402,7 +402,9 @@ fn state_is_padded_to_the_configured_width_not_to_32() {
     let expected = format!("State: {}", format_state(&state_bins(&state, 2).unwrap()));
     assert!(text.ends_with(&expected), "{text}");
     assert_eq!(state_bins(&state, 2).unwrap().len(), 2);
-    let default = A15Prompt::new("reach", state.clone()).user_text(None).unwrap();
+    let default = A15Prompt::new("reach", state.clone())
+        .user_text(None)
+        .unwrap();
     assert!(default.ends_with(&format!(
         "State: {}",
         format_state(&state_bins(&state, MAX_STATE_DIM).unwrap())
