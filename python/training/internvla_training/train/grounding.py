@@ -1,0 +1,134 @@
+"""The grounding check: does a freshly built demo VLM learn to read the named block's place from
+its images? Stage-1 CE only, every sample labelled with its place ("far left") as the subtask text;
+every `--every` steps it prints the first subtask token's accuracy ("near" or "far": chance 50 %)
+on training frames and on frames of episodes never trained on. Minutes on one thread, so it is the
+quick check between recipe changes (examples/demo/README.md has the runs).
+
+    python -m internvla_training.train.grounding --out /tmp/g --episodes 300 --blocks 1 1 --first 2
+    python -m internvla_training.train.grounding --out /tmp/g --copy-control   # the answer in the text
+
+`--copy-control` appends the answer's first word to the instruction: a copy task the VLM learns in
+a few hundred steps, which tells a broken loss or label apart from a VLM that cannot see.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from ..data import EpisodeDataset
+from ..sim.episodes import generate_episodes
+from .demo import DemoSamples, demo_embodiment, set_size
+from .losses import ce_loss, prefix_forward
+from .samples import IGNORE
+from .trainer import Trainer, TrainSettings
+
+
+class CopyControl:
+    """The dataset with the answer's first word appended to each instruction."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def __len__(self) -> int:
+        return len(self.inner)
+
+    def __getitem__(self, i: int) -> dict:
+        sample = self.inner[i]
+        sample["task"] = f'{sample["task"]} {sample["subtask"].split()[0]}'
+        return sample
+
+
+def first_token_accuracy(policy, batcher, samples: list[dict]) -> float:
+    """How often the generation prompt's last token predicts the first label token."""
+    net = policy.net
+    was_training = net.training
+    net.eval()
+    hits = 0
+    with torch.no_grad():
+        for i in range(0, len(samples), 16):
+            batch = batcher.make(samples[i:i + 16])
+            logits, _ = prefix_forward(policy, batch)
+            for row in range(len(samples[i:i + 16])):
+                first = int(torch.nonzero(batch.labels[row] != IGNORE)[0])
+                hits += int(logits[row, first - 1].argmax() == batch.labels[row, first])
+    net.train(was_training)
+    return hits / max(1, len(samples))
+
+
+def parse(argv):
+    p = argparse.ArgumentParser(prog="python -m internvla_training.train.grounding", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, required=True, help="work folder (episodes, tokenizer, history.json)")
+    p.add_argument("--episodes", type=int, default=300, help="training episodes (distinct scenes)")
+    p.add_argument("--episode-steps", type=int, default=40, help="frames per generated episode")
+    p.add_argument("--blocks", type=int, nargs=2, default=(1, 1), metavar=("MIN", "MAX"),
+                   help="blocks per scene (1 1: the place is in the image alone)")
+    p.add_argument("--first", type=int, default=2, help="train on each episode's first N frames")
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--every", type=int, default=500)
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--size", action="append", default=[], metavar="FIELD=VALUE", help="ModelSize override")
+    p.add_argument("--copy-control", action="store_true", help="append the answer's first word to the instruction")
+    p.add_argument("--seed", type=int, default=0)
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse(sys.argv[1:] if argv is None else argv)
+    torch.set_num_threads(1)
+    torch.manual_seed(args.seed)
+    blocks = tuple(args.blocks)
+    eps = args.out / "episodes"
+    train = generate_episodes(eps / "train", args.episodes, args.seed, "train", args.episode_steps, blocks=blocks)
+    test = generate_episodes(eps / "test", 40, args.seed + 999, "train", args.episode_steps, blocks=blocks)
+    toml = eps / "train" / "embodiment.toml"
+    data = DemoSamples(EpisodeDataset.from_mcap(train, toml), subtask=True, first_frames=args.first)
+    held = DemoSamples(EpisodeDataset.from_mcap(test, toml), subtask=True, first_frames=1)
+    if args.copy_control:
+        data, held = CopyControl(data), CopyControl(held)
+    settings = TrainSettings(seed=args.seed)
+    for item in args.size:
+        set_size(settings.size, item)
+    trainer = Trainer(data, demo_embodiment(toml.read_text()), args.out / "work", settings, log=lambda *_: None)
+    trainer.prepare()
+    policy, batcher = trainer.policy, trainer.batcher
+    batcher.subtask_prob = 1.0
+    net = policy.net
+    net.train()
+    net.model.learnable_tokens.requires_grad_(False)
+    params = [q for q in net.parameters() if q.requires_grad]
+    opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=0.01)
+    train_eval = [data[i] for i in range(0, len(data), max(1, len(data) // 64))][:64]
+    held_eval = [held[i] for i in range(len(held))]
+    gen = torch.Generator().manual_seed(args.seed)
+    history, clock = [], time.perf_counter()
+    for step in range(1, args.steps + 1):
+        for group in opt.param_groups:
+            group["lr"] = args.lr * min(1.0, step / 50)
+        batch = batcher.make([data[i] for i in torch.randint(len(data), (args.batch,), generator=gen).tolist()], gen)
+        logits, _ = prefix_forward(policy, batch)
+        loss = ce_loss(logits, batch.labels)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        if step % args.every == 0 or step == args.steps:
+            row = {"step": step, "ce": round(float(loss.detach()), 3),
+                   "train_acc": first_token_accuracy(policy, batcher, train_eval),
+                   "heldout_acc": first_token_accuracy(policy, batcher, held_eval),
+                   "seconds": round(time.perf_counter() - clock)}
+            history.append(row)
+            print(json.dumps(row), flush=True)
+    (args.out / "history.json").write_text(json.dumps(history, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
