@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from ..data import EpisodeDataset
@@ -27,6 +28,28 @@ from .demo import DemoSamples, demo_embodiment, set_size
 from .losses import ce_loss, prefix_forward
 from .samples import IGNORE
 from .trainer import Trainer, TrainSettings
+
+
+class WhereVqa:
+    """`size` VQA samples "where is the {colour} block?" → "{row} {column}", each from its own
+    freshly rendered scene (no episode file, no state in the prompt): as many distinct scenes as
+    samples, which episodes cannot give in the demo's budget."""
+
+    def __init__(self, size: int, seed: int, blocks: tuple[int, int]):
+        from ..sim import PlanarArmSim
+        self.size, self.seed, self.blocks = size, seed, blocks
+        self.sim = PlanarArmSim()
+
+    def __len__(self) -> int:
+        return self.size
+
+    def __getitem__(self, i: int) -> dict:
+        rng = np.random.default_rng([self.seed, i])
+        obs = self.sim.reset(int(rng.integers(2**31)), blocks=self.blocks)
+        block = self.sim.scene.blocks[int(rng.integers(len(self.sim.scene.blocks)))]
+        return {"images": obs.images, "state": obs.state.astype(np.float32), "mode": "vqa",
+                "task": f"where is the {block.colour} block?", "answer": f"{block.row} {block.column}",
+                "episode": f"where-{self.seed}-{i}", "frame": 0}
 
 
 class CopyControl:
@@ -40,7 +63,8 @@ class CopyControl:
 
     def __getitem__(self, i: int) -> dict:
         sample = self.inner[i]
-        sample["task"] = f'{sample["task"]} {sample["subtask"].split()[0]}'
+        answer = sample.get("answer", sample.get("subtask", ""))
+        sample["task"] = f'{sample["task"]} {answer.split()[0]}'
         return sample
 
 
@@ -75,6 +99,11 @@ def parse(argv):
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--size", action="append", default=[], metavar="FIELD=VALUE", help="ModelSize override")
+    p.add_argument("--vqa-scenes", type=int, default=0,
+                   help="train on this many freshly rendered VQA scenes (\"where is the red block?\" → "
+                        "\"far left\") instead of the episodes' robot samples")
+    p.add_argument("--freeze-vision", action="store_true", help="keep the vision tower (patch embed to merger) at its init")
+    p.add_argument("--first-token-only", action="store_true", help="label only the answer's first token")
     p.add_argument("--copy-control", action="store_true", help="append the answer's first word to the instruction")
     p.add_argument("--seed", type=int, default=0)
     return p.parse_args(argv)
@@ -91,18 +120,25 @@ def main(argv=None) -> int:
     toml = eps / "train" / "embodiment.toml"
     data = DemoSamples(EpisodeDataset.from_mcap(train, toml), subtask=True, first_frames=args.first)
     held = DemoSamples(EpisodeDataset.from_mcap(test, toml), subtask=True, first_frames=1)
+    robot = data
+    if args.vqa_scenes:
+        data, held = WhereVqa(args.vqa_scenes, args.seed, blocks), WhereVqa(80, args.seed + 999, blocks)
     if args.copy_control:
         data, held = CopyControl(data), CopyControl(held)
     settings = TrainSettings(seed=args.seed)
     for item in args.size:
         set_size(settings.size, item)
-    trainer = Trainer(data, demo_embodiment(toml.read_text()), args.out / "work", settings, log=lambda *_: None)
+    # The stats, the tokenizer corpus and the FAST fit come from the robot episodes either way.
+    trainer = Trainer(robot, demo_embodiment(toml.read_text()), args.out / "work", settings,
+                      vqa=[data[i] for i in range(min(64, len(data)))] if args.vqa_scenes else None, log=lambda *_: None)
     trainer.prepare()
     policy, batcher = trainer.policy, trainer.batcher
     batcher.subtask_prob = 1.0
     net = policy.net
     net.train()
     net.model.learnable_tokens.requires_grad_(False)
+    if args.freeze_vision:
+        net.vlm.model.visual.requires_grad_(False)
     params = [q for q in net.parameters() if q.requires_grad]
     opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=0.01)
     train_eval = [data[i] for i in range(0, len(data), max(1, len(data) // 64))][:64]
@@ -113,6 +149,10 @@ def main(argv=None) -> int:
         for group in opt.param_groups:
             group["lr"] = args.lr * min(1.0, step / 50)
         batch = batcher.make([data[i] for i in torch.randint(len(data), (args.batch,), generator=gen).tolist()], gen)
+        if args.first_token_only:
+            for row in batch.labels:
+                first = int(torch.nonzero(row != IGNORE)[0])
+                row[first + 1:] = IGNORE
         logits, _ = prefix_forward(policy, batch)
         loss = ce_loss(logits, batch.labels)
         opt.zero_grad(set_to_none=True)
