@@ -49,7 +49,9 @@ class WhereVqa:
         block = self.sim.scene.blocks[int(rng.integers(len(self.sim.scene.blocks)))]
         return {"images": obs.images, "state": obs.state.astype(np.float32), "mode": "vqa",
                 "task": f"where is the {block.colour} block?", "answer": f"{block.row} {block.column}",
-                "episode": f"where-{self.seed}-{i}", "frame": 0}
+                # episode None: the batcher caches no pixels for it (each scene is drawn about once,
+                # and 20 000 cached scenes would hold ~12 GB at 112² views)
+                "episode": None, "frame": 0}
 
 
 class CopyControl:
