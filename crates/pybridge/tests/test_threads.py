@@ -43,7 +43,7 @@ def test_threads_give_the_sequential_results(policies, goldens):
     assert not different, f"threaded calls differ from sequential ones for (thread, call) {different}"
 
 
-def stamps_inside(call, tries: int = 3) -> list[int]:
+def stamps_inside(call, tries: int = 10) -> list[int]:
     """Runs `call` while a counter thread stamps the time every 256 iterations; returns, per try, how
     many stamps fell in the middle half of the call (a call that holds the GIL leaves none there)."""
     stamps: list[float] = []
@@ -61,7 +61,10 @@ def stamps_inside(call, tries: int = 3) -> list[int]:
     time.sleep(0.02)
     inside = []
     try:
-        for _ in range(tries):  # several tries: one scheduler hiccup on 2 cores must not decide
+        # Several tries, stopping at the first that sees a stamp: `prepare` takes a few ms, and on 2
+        # busy cores the counter thread can miss that window a few times in a row (seen in CI with
+        # two trainings beside it: [0, 0, 0] at 3 tries).
+        for _ in range(tries):
             t0 = time.perf_counter()
             call()
             t1 = time.perf_counter()
