@@ -297,6 +297,18 @@ def test_sim_vqa_answers_match_the_scene():
     assert vqa[3]["answer"] == SimVqaDataset(40, seed=0)[3]["answer"]
 
 
+def test_sim_vqa_block_count_and_question_filter():
+    """`blocks` sets the scene's block count, `ask` keeps the questions that start with it."""
+    vqa = SimVqaDataset(12, seed=1, blocks=(1, 1), ask="where is")
+    for i in range(len(vqa)):
+        s = vqa[i]
+        assert len(s["blocks"]) == 1 and s["task"].startswith("where is the ")
+        (colour, column, row), = s["blocks"]
+        assert s["task"] == f"where is the {colour} block?" and s["answer"] == f"{row} {column}"
+    with pytest.raises(ValueError, match="no question starts with 'why'"):
+        SimVqaDataset(1, ask="why")[0]
+
+
 def test_sim_episodes_cli(tmp_path):
     import sys
     out = subprocess.run([sys.executable, "-m", "internvla_training", "sim-episodes", "--out", str(tmp_path),

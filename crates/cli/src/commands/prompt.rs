@@ -77,8 +77,8 @@ pub fn run(args: PromptArgs) -> Result<()> {
     };
     let mut prompt = A15Prompt::new(args.task, args.state)
         .with_mode(args.mode)
-        .with_view_mask(views);
-    prompt.max_state_dim = args.max_state_dim;
+        .with_view_mask(views)
+        .with_max_state_dim(args.max_state_dim);
     if let Some(memory) = args.language_memory {
         prompt = prompt.with_language_memory(memory);
     }

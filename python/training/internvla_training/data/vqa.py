@@ -7,15 +7,19 @@ from __future__ import annotations
 import numpy as np
 
 from ..sim import PlanarArmSim, vqa_pairs
+from ..sim.scene import BLOCKS
 
 
 class SimVqaDataset:
     """`size` (question, answer) samples, each from its own seeded scene at a random start pose.
     Samples: {"images": {camera: uint8}, "state": float32, "task": question, "answer": str,
-    "mode": "vqa", "episode": "vqa_{i}", "frame": 0, "blocks": [(colour, column, row), …]}."""
+    "mode": "vqa", "episode": "vqa_{i}", "frame": 0, "blocks": [(colour, column, row), …]}.
+    `blocks`: blocks per scene (min, max); `ask`: only questions starting with it ("where is": the
+    place of a block)."""
 
-    def __init__(self, size: int, seed: int = 0, split: str = "train"):
-        self.size, self.seed, self.split = int(size), int(seed), split
+    def __init__(self, size: int, seed: int = 0, split: str = "train", blocks: tuple[int, int] = BLOCKS,
+                 ask: str = ""):
+        self.size, self.seed, self.split, self.blocks, self.ask = int(size), int(seed), split, blocks, ask
         self._sim = PlanarArmSim()
 
     def __len__(self) -> int:
@@ -25,8 +29,10 @@ class SimVqaDataset:
         if not 0 <= i < self.size:
             raise IndexError(i)
         rng = np.random.default_rng([self.seed, i])
-        obs = self._sim.reset(int(rng.integers(2**31)), split=self.split)
-        pairs = vqa_pairs(self._sim.scene)
+        obs = self._sim.reset(int(rng.integers(2**31)), split=self.split, blocks=self.blocks)
+        pairs = [p for p in vqa_pairs(self._sim.scene) if p[0].startswith(self.ask)]
+        if not pairs:
+            raise ValueError(f"scene {i}: no question starts with {self.ask!r}")
         question, answer = pairs[int(rng.integers(len(pairs)))]
         blocks = [(b.colour, b.column, b.row) for b in self._sim.scene.blocks]
         return {"images": obs.images, "state": obs.state.astype(np.float32), "task": question, "answer": answer,

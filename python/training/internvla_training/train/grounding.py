@@ -19,10 +19,9 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from ..data import EpisodeDataset
+from ..data import EpisodeDataset, SimVqaDataset
 from ..sim.episodes import generate_episodes
 from .demo import DemoSamples, demo_embodiment, set_size
 from .losses import ce_loss, prefix_forward
@@ -30,28 +29,18 @@ from .samples import IGNORE
 from .trainer import Trainer, TrainSettings
 
 
-class WhereVqa:
-    """`size` VQA samples "where is the {colour} block?" → "{row} {column}", each from its own
-    freshly rendered scene (no episode file, no state in the prompt): as many distinct scenes as
-    samples, which episodes cannot give in the demo's budget."""
+class Uncached:
+    """The samples with no episode name: the batcher caches no pixels for them (each fresh VQA
+    scene is drawn about once, and 20 000 cached scenes would hold ~12 GB at 112² views)."""
 
-    def __init__(self, size: int, seed: int, blocks: tuple[int, int]):
-        from ..sim import PlanarArmSim
-        self.size, self.seed, self.blocks = size, seed, blocks
-        self.sim = PlanarArmSim()
+    def __init__(self, inner):
+        self.inner = inner
 
     def __len__(self) -> int:
-        return self.size
+        return len(self.inner)
 
     def __getitem__(self, i: int) -> dict:
-        rng = np.random.default_rng([self.seed, i])
-        obs = self.sim.reset(int(rng.integers(2**31)), blocks=self.blocks)
-        block = self.sim.scene.blocks[int(rng.integers(len(self.sim.scene.blocks)))]
-        return {"images": obs.images, "state": obs.state.astype(np.float32), "mode": "vqa",
-                "task": f"where is the {block.colour} block?", "answer": f"{block.row} {block.column}",
-                # episode None: the batcher caches no pixels for it (each scene is drawn about once,
-                # and 20 000 cached scenes would hold ~12 GB at 112² views)
-                "episode": None, "frame": 0}
+        return {**self.inner[i], "episode": None}
 
 
 class CopyControl:
@@ -70,6 +59,11 @@ class CopyControl:
         return sample
 
 
+def first_label(labels: torch.Tensor) -> int:
+    """Index of a row's first labelled token."""
+    return int(torch.nonzero(labels != IGNORE)[0])
+
+
 def first_token_accuracy(policy, batcher, samples: list[dict]) -> float:
     """How often the generation prompt's last token predicts the first label token."""
     net = policy.net
@@ -80,9 +74,9 @@ def first_token_accuracy(policy, batcher, samples: list[dict]) -> float:
         for i in range(0, len(samples), 16):
             batch = batcher.make(samples[i:i + 16])
             logits, _ = prefix_forward(policy, batch)
-            for row in range(len(samples[i:i + 16])):
-                first = int(torch.nonzero(batch.labels[row] != IGNORE)[0])
-                hits += int(logits[row, first - 1].argmax() == batch.labels[row, first])
+            for row, labels in enumerate(batch.labels):
+                first = first_label(labels)
+                hits += int(logits[row, first - 1].argmax() == labels[first])
     net.train(was_training)
     return hits / max(1, len(samples))
 
@@ -124,7 +118,8 @@ def main(argv=None) -> int:
     held = DemoSamples(EpisodeDataset.from_mcap(test, toml), subtask=True, first_frames=1)
     robot = data
     if args.vqa_scenes:
-        data, held = WhereVqa(args.vqa_scenes, args.seed, blocks), WhereVqa(80, args.seed + 999, blocks)
+        data, held = (Uncached(SimVqaDataset(n, seed, blocks=blocks, ask="where is"))
+                      for n, seed in ((args.vqa_scenes, args.seed), (80, args.seed + 999)))
     if args.copy_control:
         data, held = CopyControl(data), CopyControl(held)
     settings = TrainSettings(seed=args.seed)
@@ -152,9 +147,8 @@ def main(argv=None) -> int:
             group["lr"] = args.lr * min(1.0, step / 50)
         batch = batcher.make([data[i] for i in torch.randint(len(data), (args.batch,), generator=gen).tolist()], gen)
         if args.first_token_only:
-            for row in batch.labels:
-                first = int(torch.nonzero(row != IGNORE)[0])
-                row[first + 1:] = IGNORE
+            for labels in batch.labels:
+                labels[first_label(labels) + 1:] = IGNORE
         logits, _ = prefix_forward(policy, batch)
         loss = ce_loss(logits, batch.labels)
         opt.zero_grad(set_to_none=True)
