@@ -17,6 +17,7 @@ use crate::backend::{
 };
 use crate::{DType, Device, Error, Result};
 use half::bf16;
+pub(crate) use fastmath::dispatch;
 use packed_gemm::PackedWeight;
 use rayon::prelude::*;
 

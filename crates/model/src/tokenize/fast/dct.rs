@@ -8,6 +8,8 @@
 
 use std::f64::consts::PI;
 
+use crate::backend::cpu::dispatch;
+
 /// The T×T orthonormal DCT-II matrix, row k = frequency, column n = time step.
 #[derive(Debug)]
 pub struct DctPlan {
@@ -45,39 +47,46 @@ impl DctPlan {
     /// Uses `C[k][T-1-n] = (-1)^k C[k][n]`: even frequencies see `x[n] + x[T-1-n]`, odd ones
     /// `x[n] - x[T-1-n]`, which halves the multiplications.
     pub fn forward(&self, x: &[f64], dim: usize, out: &mut [f64]) {
+        // Compiled for the widest vectors this CPU has; every output is the same plain
+        // multiply-then-add sum in the same order at every width (no FMA contraction), so the
+        // coefficients, and the tokens rounded from them, do not depend on the CPU.
+        dispatch(
+            #[inline(always)]
+            || self.forward_inner(x, dim, out),
+        )
+    }
+
+    #[inline(always)]
+    fn forward_inner(&self, x: &[f64], dim: usize, out: &mut [f64]) {
         let t = self.horizon;
         debug_assert_eq!(x.len(), t * dim);
         let half = t / 2;
-        let mut sums = vec![0.0; half * dim];
-        let mut diffs = vec![0.0; half * dim];
+        let rows = Blocks::new(x, dim);
+        let nb = rows.per_row;
+        let mut sums = vec![[0.0; LANES]; half * nb];
+        let mut diffs = vec![[0.0; LANES]; half * nb];
         for n in 0..half {
-            let (lo, hi) = (
-                &x[n * dim..(n + 1) * dim],
-                &x[(t - 1 - n) * dim..(t - n) * dim],
-            );
-            for d in 0..dim {
-                sums[n * dim + d] = lo[d] + hi[d];
-                diffs[n * dim + d] = lo[d] - hi[d];
+            for b in 0..nb {
+                let (lo, hi) = (rows.at(n, b), rows.at(t - 1 - n, b));
+                for j in 0..LANES {
+                    sums[n * nb + b][j] = lo[j] + hi[j];
+                    diffs[n * nb + b][j] = lo[j] - hi[j];
+                }
             }
         }
-        let middle = (t % 2 == 1).then(|| &x[half * dim..(half + 1) * dim]);
         for k in 0..t {
             let row = &self.matrix[k * t..(k + 1) * t];
-            let acc = &mut out[k * dim..(k + 1) * dim];
-            acc.iter_mut().for_each(|v| *v = 0.0);
             let folded = if k % 2 == 0 { &sums } else { &diffs };
-            for n in 0..half {
-                let c = row[n];
-                let xs = &folded[n * dim..(n + 1) * dim];
-                for (a, v) in acc.iter_mut().zip(xs) {
-                    *a += c * v;
+            for b in 0..nb {
+                // Summed in registers over n (ascending, then the middle row).
+                let mut acc = [0.0; LANES];
+                for (n, &c) in row[..half].iter().enumerate() {
+                    axpy(&mut acc, c, &folded[n * nb + b]);
                 }
-            }
-            if let Some(mid) = middle {
-                let c = row[half];
-                for (a, v) in acc.iter_mut().zip(mid) {
-                    *a += c * v;
+                if t % 2 == 1 {
+                    axpy(&mut acc, row[half], rows.at(half, b));
                 }
+                rows.store(&acc, b, &mut out[k * dim..(k + 1) * dim]);
             }
         }
     }
@@ -85,37 +94,95 @@ impl DctPlan {
     /// `out[n][d] = Σ_k C[k][n] y[k][d]` (the inverse) for a row-major (T, D) input, with the
     /// same even/odd folding: `out[n] = E + O`, `out[T-1-n] = E - O`.
     pub fn inverse(&self, y: &[f64], dim: usize, out: &mut [f64]) {
+        dispatch(
+            #[inline(always)]
+            || self.inverse_inner(y, dim, out),
+        )
+    }
+
+    #[inline(always)]
+    fn inverse_inner(&self, y: &[f64], dim: usize, out: &mut [f64]) {
         let t = self.horizon;
         debug_assert_eq!(y.len(), t * dim);
         let half = t / 2;
-        let mut even = vec![0.0; dim];
-        let mut odd = vec![0.0; dim];
+        let rows = Blocks::new(y, dim);
         for n in 0..half {
-            even.iter_mut().for_each(|v| *v = 0.0);
-            odd.iter_mut().for_each(|v| *v = 0.0);
-            for k in 0..t {
-                let c = self.matrix[k * t + n];
-                let ys = &y[k * dim..(k + 1) * dim];
-                let acc = if k % 2 == 0 { &mut even } else { &mut odd };
-                for (a, v) in acc.iter_mut().zip(ys) {
-                    *a += c * v;
+            for b in 0..rows.per_row {
+                let (mut even, mut odd) = ([0.0; LANES], [0.0; LANES]);
+                for k in (0..t).step_by(2) {
+                    axpy(&mut even, self.matrix[k * t + n], rows.at(k, b));
                 }
-            }
-            for d in 0..dim {
-                out[n * dim + d] = even[d] + odd[d];
-                out[(t - 1 - n) * dim + d] = even[d] - odd[d];
+                for k in (1..t).step_by(2) {
+                    axpy(&mut odd, self.matrix[k * t + n], rows.at(k, b));
+                }
+                let (mut first, mut last) = ([0.0; LANES], [0.0; LANES]);
+                for j in 0..LANES {
+                    first[j] = even[j] + odd[j];
+                    last[j] = even[j] - odd[j];
+                }
+                rows.store(&first, b, &mut out[n * dim..(n + 1) * dim]);
+                rows.store(&last, b, &mut out[(t - 1 - n) * dim..(t - n) * dim]);
             }
         }
         if t % 2 == 1 {
-            let acc = &mut out[half * dim..(half + 1) * dim];
-            acc.iter_mut().for_each(|v| *v = 0.0);
-            for k in 0..t {
-                let c = self.matrix[k * t + half];
-                for (a, v) in acc.iter_mut().zip(&y[k * dim..(k + 1) * dim]) {
-                    *a += c * v;
+            for b in 0..rows.per_row {
+                let mut acc = [0.0; LANES];
+                for k in 0..t {
+                    axpy(&mut acc, self.matrix[k * t + half], rows.at(k, b));
                 }
+                rows.store(&acc, b, &mut out[half * dim..(half + 1) * dim]);
             }
         }
+    }
+}
+
+/// Columns per register block: one AVX-512 vector of f64 (two AVX2 ones).
+const LANES: usize = 8;
+
+/// A row-major (rows, dim) matrix copied into blocks of [`LANES`] columns, the last block
+/// zero-padded, so every inner loop runs over whole fixed-width blocks the compiler keeps in
+/// registers.
+struct Blocks {
+    blocks: Vec<[f64; LANES]>,
+    per_row: usize,
+    dim: usize,
+}
+
+impl Blocks {
+    #[inline(always)]
+    fn new(x: &[f64], dim: usize) -> Self {
+        let per_row = dim.div_ceil(LANES);
+        let mut blocks = Vec::with_capacity(x.len().div_ceil(dim.max(1)) * per_row);
+        for row in x.chunks(dim.max(1)) {
+            for part in row.chunks(LANES) {
+                let mut block = [0.0; LANES];
+                block[..part.len()].copy_from_slice(part);
+                blocks.push(block);
+            }
+        }
+        Self { blocks, per_row, dim }
+    }
+
+    #[inline(always)]
+    fn at(&self, row: usize, block: usize) -> &[f64; LANES] {
+        &self.blocks[row * self.per_row + block]
+    }
+
+    /// Writes a block's real (unpadded) columns into one output row.
+    #[inline(always)]
+    fn store(&self, values: &[f64; LANES], block: usize, out_row: &mut [f64]) {
+        let d0 = block * LANES;
+        let width = LANES.min(self.dim - d0);
+        out_row[d0..d0 + width].copy_from_slice(&values[..width]);
+    }
+}
+
+/// `acc[j] += c · x[j]`, a multiply then an add (no FMA contraction: the result does not depend
+/// on the CPU).
+#[inline(always)]
+fn axpy(acc: &mut [f64; LANES], c: f64, x: &[f64; LANES]) {
+    for (a, v) in acc.iter_mut().zip(x) {
+        *a += c * v;
     }
 }
 
