@@ -291,7 +291,9 @@ def test_demo_size_overrides():
     size = assets.ModelSize()
     set_size(size, "hidden=128")
     assert size.hidden == 128
-    for bad in ("hidden", "hidden=x", "layer_types=2", "nope=3"):
+    set_size(size, "initializer_range=0.125")
+    assert size.initializer_range == 0.125
+    for bad in ("hidden", "hidden=x", "hidden=1.5", "initializer_range=x", "layer_types=2", "nope=3"):
         with pytest.raises(SystemExit, match="--size"):
             set_size(size, bad)
 

@@ -56,6 +56,9 @@ class ModelSize:
     # the official 32). Each padded value is three prompt tokens, so a 2-joint arm at 32 carries
     # 90 tokens of zeros.
     max_state_dim: int = 32
+    # The std of the VLM text model's N(0, σ) weight init (config `initializer_range`; HF's
+    # default 0.02).
+    initializer_range: float = 0.02
 
     def text_config(self, vocab_size: int) -> dict:
         return dict(vocab_size=vocab_size, hidden_size=self.hidden, intermediate_size=self.intermediate,
@@ -64,7 +67,7 @@ class ModelSize:
                     linear_num_key_heads=self.linear_k_heads, linear_num_value_heads=self.linear_v_heads,
                     linear_key_head_dim=self.linear_k_dim, linear_value_head_dim=self.linear_v_dim,
                     linear_conv_kernel_dim=4, rms_norm_eps=1e-6, tie_word_embeddings=True,
-                    max_position_embeddings=4096,
+                    max_position_embeddings=4096, initializer_range=self.initializer_range,
                     rope_parameters=dict(rope_type="default", rope_theta=10_000.0, partial_rotary_factor=0.5,
                                          mrope_section=self.mrope_section(), mrope_interleaved=True))
 

@@ -112,12 +112,14 @@ def layer_pattern(text: str) -> tuple[str, ...]:
 
 
 def set_size(size, item: str) -> None:
-    """One `--size FIELD=VALUE` override of an integer ModelSize field."""
+    """One `--size FIELD=VALUE` override of a numeric ModelSize field (integer or float)."""
     name, _, value = item.partition("=")
-    fields = {f.name for f in dataclasses.fields(size) if f.type in ("int", int)}
-    if name not in fields or not value.strip().isdigit():
-        raise SystemExit(f"--size {item!r}: expected FIELD=INTEGER with FIELD one of {sorted(fields)}")
-    setattr(size, name, int(value))
+    kinds = {f.name: (int if f.type in ("int", int) else float) for f in dataclasses.fields(size)
+             if f.type in ("int", int, "float", float)}
+    try:
+        setattr(size, name, kinds[name](value))
+    except (KeyError, ValueError):
+        raise SystemExit(f"--size {item!r}: expected FIELD=NUMBER with FIELD one of {sorted(kinds)}") from None
 
 
 def parse(argv):
