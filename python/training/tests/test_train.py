@@ -270,6 +270,39 @@ def test_export_loads_in_rust_with_matching_actions(setup, tmp_path):
     assert worst <= 1e-4 and math.isfinite(worst)
 
 
+def test_lazy_vqa_set_is_not_cached_and_frozen_vision_stays_put(setup, tmp_path):
+    """A lazily rendered VQA set (many fresh scenes, `cacheable=False`) trains without being rendered
+    whole and leaves no pixels in the batcher's cache; with `freeze_vision` the vision tower's
+    weights do not move in stages 1 and 2 while the LM's do."""
+    from internvla_training.data import SimVqaDataset
+
+    class Counted(SimVqaDataset):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.rendered = 0
+
+        def __getitem__(self, i):
+            self.rendered += 1
+            return super().__getitem__(i)
+
+    vqa = Counted(10**6, seed=0, cacheable=False)
+    s = TrainSettings(size=SIZE, freeze_vision=True, stats_samples=4, vqa_per_batch=1)
+    for sched in (s.stage0, s.stage1, s.stage2):
+        sched.steps, sched.batch_size, sched.warmup = 2, 2, 1
+    trainer = Trainer(setup["data"], setup["emb"], tmp_path / "work", s, vqa=vqa, log=lambda *_: None)
+    trainer.prepare()
+    assert vqa.rendered == 4  # the tokenizer corpus reads stats_samples of them, not all 10^6
+    net = trainer.policy.net
+    vision = {k: v.clone() for k, v in net.vlm.model.visual.state_dict().items()}
+    lm = {k: v.clone() for k, v in net.vlm.model.language_model.state_dict().items()}
+    trainer.policy_stage(1)
+    trainer.policy_stage(2)
+    assert vqa.rendered == 4 + 4  # one VQA sample per batch, 2 steps per stage
+    assert all(k[0] is not None for k in trainer.batcher.pixel_cache)  # no VQA scene cached
+    assert all(torch.equal(v, net.vlm.model.visual.state_dict()[k]) for k, v in vision.items())
+    assert any(not torch.equal(v, net.vlm.model.language_model.state_dict()[k]) for k, v in lm.items())
+
+
 def test_demo_layer_pattern():
     from internvla_training.train.demo import layer_pattern
     assert layer_pattern("lfLF") == (L, F, L, F)

@@ -15,11 +15,14 @@ class SimVqaDataset:
     Samples: {"images": {camera: uint8}, "state": float32, "task": question, "answer": str,
     "mode": "vqa", "episode": "vqa_{i}", "frame": 0, "blocks": [(colour, column, row), …]}.
     `blocks`: blocks per scene (min, max); `ask`: only questions starting with it ("where is": the
-    place of a block)."""
+    place of a block). `cacheable=False`: samples carry no episode name ("episode": None), so the
+    trainer's batcher keeps no pixels for them: a set of many fresh scenes, each drawn about once
+    (20 000 cached scenes would hold ~12 GB at 112² views)."""
 
     def __init__(self, size: int, seed: int = 0, split: str = "train", blocks: tuple[int, int] = BLOCKS,
-                 ask: str = ""):
+                 ask: str = "", cacheable: bool = True):
         self.size, self.seed, self.split, self.blocks, self.ask = int(size), int(seed), split, blocks, ask
+        self.cacheable = cacheable
         self._sim = PlanarArmSim()
 
     def __len__(self) -> int:
@@ -36,4 +39,4 @@ class SimVqaDataset:
         question, answer = pairs[int(rng.integers(len(pairs)))]
         blocks = [(b.colour, b.column, b.row) for b in self._sim.scene.blocks]
         return {"images": obs.images, "state": obs.state.astype(np.float32), "task": question, "answer": answer,
-                "mode": "vqa", "episode": f"vqa_{i}", "frame": 0, "blocks": blocks}
+                "mode": "vqa", "episode": f"vqa_{i}" if self.cacheable else None, "frame": 0, "blocks": blocks}

@@ -162,6 +162,9 @@ def parse(argv):
     p.add_argument("--size", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a ModelSize width or depth (hidden, intermediate, heads, head_dim, vision_hidden, "
                         "vision_depth, vision_heads, expert_hidden, …); repeatable")
+    p.add_argument("--freeze-vision", action=argparse.BooleanOptionalAction, default=False,
+                   help="keep the vision tower at its seeded init in stages 1 and 2 (its random features "
+                        "carry the blocks' places; trained from scratch at the LM's rate it lost them)")
     p.add_argument("--delta-actions", action="store_true",
                    help="predict the targets relative to the state (the runtime adds the state back); default: "
                         "absolute joint targets, whose chunk ends at the named block's IK whatever the start")
@@ -188,8 +191,9 @@ def main(argv=None) -> int:
     t_episodes = time.perf_counter() - clock
     dataset = EpisodeDataset.from_mcap(train_paths, episodes / "train" / "embodiment.toml")
     print(dataset.report(), flush=True)
-    vqa_set = SimVqaDataset(args.vqa, seed=args.seed)
-    vqa = [vqa_set[i] for i in range(len(vqa_set))]
+    # Each VQA sample is its own scene, rendered when drawn and never cached: the VLM must learn
+    # to find the named block in new scenes, not remember the training episodes' few hundred.
+    vqa = SimVqaDataset(args.vqa, seed=args.seed, cacheable=False)
     s = TrainSettings(seed=args.seed)
     if args.layers:
         s.size.layer_types = layer_pattern(args.layers)
@@ -203,6 +207,7 @@ def main(argv=None) -> int:
     s.subtask_prob = args.subtask_prob
     s.stage1_subtask_prob = args.stage1_subtask_prob
     s.vqa_per_batch = args.vqa_per_batch
+    s.freeze_vision = args.freeze_vision
     weighted = DemoSamples(dataset, args.early_frames, args.early_weight, subtask=args.subtask,
                            first_frames=args.first_frames)
     trainer = Trainer(weighted, demo_embodiment(toml_text, delta=args.delta_actions), work, s, vqa=vqa)
@@ -225,7 +230,7 @@ def main(argv=None) -> int:
               "flow_samples": args.flow_samples, "subtask": args.subtask,
               "subtask_prob": args.subtask_prob,
               "stage1_subtask_prob": args.stage1_subtask_prob, "vqa_per_batch": args.vqa_per_batch, "layers": [str(x) for x in s.size.layer_types],
-              "size": dataclasses.asdict(s.size), "bf16": args.bf16, "delta_actions": args.delta_actions,
+              "size": dataclasses.asdict(s.size), "bf16": args.bf16, "delta_actions": args.delta_actions, "freeze_vision": args.freeze_vision,
               "skipped": dict(trainer.skips.counts),
               "seconds": {"episodes": round(t_episodes, 1), **{k: round(v, 1) for k, v in times.items()},
                           "total": round(time.perf_counter() - clock, 1)}}

@@ -29,20 +29,6 @@ from .samples import IGNORE
 from .trainer import Trainer, TrainSettings
 
 
-class Uncached:
-    """The samples with no episode name: the batcher caches no pixels for them (each fresh VQA
-    scene is drawn about once, and 20 000 cached scenes would hold ~12 GB at 112² views)."""
-
-    def __init__(self, inner):
-        self.inner = inner
-
-    def __len__(self) -> int:
-        return len(self.inner)
-
-    def __getitem__(self, i: int) -> dict:
-        return {**self.inner[i], "episode": None}
-
-
 class CopyControl:
     """The dataset with the answer's first word appended to each instruction."""
 
@@ -118,7 +104,7 @@ def main(argv=None) -> int:
     held = DemoSamples(EpisodeDataset.from_mcap(test, toml), subtask=True, first_frames=1)
     robot = data
     if args.vqa_scenes:
-        data, held = (Uncached(SimVqaDataset(n, seed, blocks=blocks, ask="where is"))
+        data, held = (SimVqaDataset(n, seed, blocks=blocks, ask="where is", cacheable=False)
                       for n, seed in ((args.vqa_scenes, args.seed), (80, args.seed + 999)))
     if args.copy_control:
         data, held = CopyControl(data), CopyControl(held)

@@ -45,6 +45,12 @@ class TrainSettings:
     fast_scale: float = 10.0
     wan_dir: Path | None = None  # a diffusers Wan directory; None: the tiny one, trained in stage 0
     stats_samples: int = 2000  # samples read for stats and the FAST fit (evenly spaced)
+    # Keep the vision tower (patch embedding to merger) at its seeded init in stages 1 and 2. A tiny
+    # tower trained from scratch at the LM's learning rate lost the block's place from its tokens
+    # within a few hundred steps (measured 2026-12-24: the VLM named a lone block's row at 73 %
+    # after 250 steps, then at chance for good), while the frozen init tower's tokens carry it
+    # (a linear probe reads the row at 98.8 %).
+    freeze_vision: bool = False
 
 
 def evenly(n_total: int, n: int) -> list[int]:
@@ -53,11 +59,11 @@ def evenly(n_total: int, n: int) -> list[int]:
 
 class Trainer:
     def __init__(self, dataset, embodiment: a15.Embodiment, work_dir: Path, settings: TrainSettings,
-                 vqa: list[dict] | None = None, log=print):
+                 vqa=None, log=print):
         if len(dataset) == 0:
             raise ValueError("the training dataset is empty")
         self.dataset, self.embodiment, self.s = dataset, embodiment, settings
-        self.vqa = list(vqa or [])
+        self.vqa = vqa if vqa is not None else []  # any sequence: a list, or a lazily rendered set
         self.work = Path(work_dir)
         self.work.mkdir(parents=True, exist_ok=True)
         self.log = log
@@ -107,8 +113,11 @@ class Trainer:
         if not picked:
             raise RuntimeError(f"no usable samples for the stats: {self.skips.report()}")
         stats = {emb.robot: state_action_stats(picked, emb.state_dim, emb.action_dim, emb.action_delta)}
+        # The VQA texts from evenly spaced samples (a lazily rendered set is not rendered whole).
+        questions = [self.vqa[i] for i in evenly(len(self.vqa), s.stats_samples)] if len(self.vqa) else []
         texts = sorted({x["task"] for x in picked} | {x.get("subtask") or "" for x in picked}
-                       | {q.get("question", "") for q in self.vqa} | {q.get("answer", "") for q in self.vqa})
+                       | {q.get("question", q.get("task", "")) for q in questions}
+                       | {q.get("answer", "") for q in questions})
         assets.train_text_tokenizer(assets.task_corpus(texts, s.seed), self.work / "tokenizer", s.size.vocab)
         self.video = load_generator(s.wan_dir) if s.wan_dir else tiny_generator(s.seed)
         self.policy = assets.build_policy(s.size, self.work / "tokenizer", self.work / "vlm", emb, stats,
@@ -168,6 +177,7 @@ class Trainer:
         net = self.policy.net
         net.train()
         net.model.learnable_tokens.requires_grad_(not self.policy.config["freeze_learnable_tokens"])
+        net.vlm.model.visual.requires_grad_(not self.s.freeze_vision)
         params = [p for p in net.parameters() if p.requires_grad]
 
         def loss_fn(step, g):
