@@ -303,6 +303,27 @@ def test_lazy_vqa_set_is_not_cached_and_frozen_vision_stays_put(setup, tmp_path)
     assert any(not torch.equal(v, net.vlm.model.language_model.state_dict()[k]) for k, v in lm.items())
 
 
+def test_grounding_stage_trains_the_vlm_on_vqa_alone(setup, tmp_path):
+    """The grounding stage draws only its VQA samples (no robot sample, whose check would count a
+    skip), moves the VLM's language model and leaves the expert and the frozen vision tower as
+    they were; with no samples it does nothing."""
+    from internvla_training.data import SimVqaDataset
+    s = TrainSettings(size=SIZE, freeze_vision=True, stats_samples=4)
+    s.grounding.steps, s.grounding.batch_size, s.grounding.warmup = 2, 2, 1
+    grounding = SimVqaDataset(1000, seed=5, blocks=(1, 3), ask="where is", cacheable=False)
+    trainer = Trainer(setup["data"], setup["emb"], tmp_path / "work", s, log=lambda *_: None, grounding=grounding)
+    trainer.prepare()
+    net = trainer.policy.net
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    rows = trainer.grounding_stage()
+    assert [r["step"] for r in rows] == [1, 2] and all(math.isfinite(r["ce"]) for r in rows)
+    after = net.state_dict()
+    moved = {k for k, v in before.items() if not torch.equal(v, after[k])}
+    assert any(".language_model." in k for k in moved)
+    assert not any("action_expert" in k or ".visual." in k for k in moved), sorted(moved)[:5]
+    assert Trainer(setup["data"], setup["emb"], tmp_path / "w2", s, log=lambda *_: None).grounding_stage() == []
+
+
 def test_demo_layer_pattern():
     from internvla_training.train.demo import layer_pattern
     assert layer_pattern("lfLF") == (L, F, L, F)

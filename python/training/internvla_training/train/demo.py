@@ -33,6 +33,7 @@ from .trainer import Trainer, TrainSettings
 
 DEMO_HELDOUT_EPISODES = 2
 SINGLE_BLOCK_SEED_OFFSET = 1_000_003
+GROUNDING_SEED_OFFSET = 2_000_003
 
 
 def demo_embodiment(toml_text: str, delta: bool = True) -> a15.Embodiment:
@@ -133,10 +134,18 @@ def parse(argv):
                         "read from the image alone, an easy case next to the colour-to-place binding")
     p.add_argument("--vqa", type=int, default=200, help="VQA samples (1 per batch)")
     p.add_argument("--stage0-steps", type=int, default=100)
+    p.add_argument("--grounding-steps", type=int, default=0,
+                   help="steps of the grounding stage before stage 1: CE on 'where is the X block?' VQA "
+                        "over fresh scenes alone (0: none)")
+    p.add_argument("--grounding-lr", type=float, default=3e-4)
     p.add_argument("--stage1-steps", type=int, default=150)
     p.add_argument("--stage2-steps", type=int, default=1200)
     p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--lr", type=float, default=2e-3, help="peak learning rate of stages 1 and 2")
+    p.add_argument("--stage2-lr", type=float, help="stage 2's peak learning rate (default: --lr)")
+    p.add_argument("--vqa-blocks", type=int, nargs=2, metavar=("MIN", "MAX"),
+                   help="blocks per VQA scene (default: the episodes' 2 to 3; 1 3 adds lone-block scenes, "
+                        "where the place is read without finding a colour)")
     p.add_argument("--bf16", action="store_true")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--first-frames", type=int, default=0,
@@ -193,15 +202,22 @@ def main(argv=None) -> int:
     print(dataset.report(), flush=True)
     # Each VQA sample is its own scene, rendered when drawn and never cached: the VLM must learn
     # to find the named block in new scenes, not remember the training episodes' few hundred.
-    vqa = SimVqaDataset(args.vqa, seed=args.seed, cacheable=False)
+    vqa = SimVqaDataset(args.vqa, seed=args.seed, cacheable=False,
+                        **({"blocks": tuple(args.vqa_blocks)} if args.vqa_blocks else {}))
+    # The grounding stage's scenes: a seed stream of their own, one to three blocks (a lone block
+    # is the easy case: its place is read without matching a colour).
+    grounding = SimVqaDataset(10**6, seed=args.seed + GROUNDING_SEED_OFFSET, blocks=(1, 3), ask="where is",
+                              cacheable=False)
     s = TrainSettings(seed=args.seed)
+    s.grounding.steps, s.grounding.lr, s.grounding.batch_size = args.grounding_steps, args.grounding_lr, args.batch
     if args.layers:
         s.size.layer_types = layer_pattern(args.layers)
     for item in args.size:
         set_size(s.size, item)
     for sched, steps in ((s.stage0, args.stage0_steps), (s.stage1, args.stage1_steps), (s.stage2, args.stage2_steps)):
         sched.steps, sched.batch_size, sched.bf16 = steps, args.batch, args.bf16
-    s.stage1.lr = s.stage2.lr = args.lr
+    s.stage1.lr = args.lr
+    s.stage2.lr = args.stage2_lr if args.stage2_lr is not None else args.lr
     s.weights.flow_real_dims_only = args.flow_real_dims
     s.weights.flow_samples = args.flow_samples
     s.subtask_prob = args.subtask_prob
@@ -210,7 +226,8 @@ def main(argv=None) -> int:
     s.freeze_vision = args.freeze_vision
     weighted = DemoSamples(dataset, args.early_frames, args.early_weight, subtask=args.subtask,
                            first_frames=args.first_frames)
-    trainer = Trainer(weighted, demo_embodiment(toml_text, delta=args.delta_actions), work, s, vqa=vqa)
+    trainer = Trainer(weighted, demo_embodiment(toml_text, delta=args.delta_actions), work, s, vqa=vqa,
+                      grounding=grounding)
     times = trainer.run_all()
     mcap = toml_text[toml_text.index("[mcap]"):]
     trainer.export(args.out, mcap)
@@ -224,8 +241,10 @@ def main(argv=None) -> int:
     report = {"seed": args.seed, "train_episodes": args.train_episodes,
               "single_block_episodes": args.single_block_episodes, "train_samples": len(dataset),
               "dataset": dataset.report(), "vqa_samples": len(vqa), "batch": args.batch, "threads": args.threads,
-              "steps": {"stage0": args.stage0_steps, "stage1": args.stage1_steps, "stage2": args.stage2_steps},
-              "lr": args.lr, "first_frames": args.first_frames, "early_frames": args.early_frames, "early_weight": args.early_weight,
+              "steps": {"stage0": args.stage0_steps, "grounding": args.grounding_steps, "stage1": args.stage1_steps,
+                        "stage2": args.stage2_steps},
+              "grounding_lr": args.grounding_lr,
+              "lr": args.lr, "stage2_lr": s.stage2.lr, "vqa_blocks": list(vqa.blocks), "first_frames": args.first_frames, "early_frames": args.early_frames, "early_weight": args.early_weight,
               "flow_real_dims_only": args.flow_real_dims,
               "flow_samples": args.flow_samples, "subtask": args.subtask,
               "subtask_prob": args.subtask_prob,

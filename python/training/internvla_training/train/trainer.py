@@ -1,10 +1,18 @@
 """The stages of one training run (spec/official_model.md §7, §8) on a dataset of samples
 (`samples.py`): data checks and stats → task tokenizer → FAST fit → stage 0 (the Wan generator on
-the episodes' frames, then frozen) → stage 1 (CE) → stage 2 (CE + α·video + β·flow) → export in
-the official layout.
+the episodes' frames, then frozen) → [grounding: CE on VQA samples alone] → stage 1 (CE) → stage 2 (CE + α·video + β·flow) →
+export in the official layout.
 
 `dataset` is anything with `len()` and `[i] → sample` (the simulator's `EpisodeDataset`, or a list);
-`vqa` an optional list of VQA samples mixed in at a fixed ratio per batch.
+`vqa` an optional sequence of VQA samples mixed in at a fixed ratio per batch; `grounding` an
+optional sequence of VQA samples for the grounding stage before stage 1.
+
+The grounding stage stands in for what the real A1.5 inherits from its pretrained Qwen3.5: a VLM
+that finds a named object in an image. A tiny VLM trained from scratch does not learn that inside
+stage 1, where the FAST tokens are most of the CE's label tokens and a few hundred episodes invite
+memorising them (measured 2026-12-24: after 3000 stage-1 steps the demo VLM named the target's
+row at chance even on its own training frames), while CE on VQA alone over many fresh scenes
+does (91 % on new two-to-three-block scenes after 7000 steps at lr 2e-4).
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ class TrainSettings:
     seed: int = 0
     size: assets.ModelSize = dataclasses.field(default_factory=assets.ModelSize)
     stage0: loop.Schedule = dataclasses.field(default_factory=lambda: loop.Schedule(steps=100, lr=2e-3, batch_size=8))
+    grounding: loop.Schedule = dataclasses.field(default_factory=lambda: loop.Schedule(steps=0, lr=3e-4))
     stage1: loop.Schedule = dataclasses.field(default_factory=lambda: loop.Schedule(steps=100, lr=2e-3))
     stage2: loop.Schedule = dataclasses.field(default_factory=lambda: loop.Schedule(steps=300, lr=1e-3))
     weights: LossWeights = dataclasses.field(default_factory=LossWeights)
@@ -59,11 +68,12 @@ def evenly(n_total: int, n: int) -> list[int]:
 
 class Trainer:
     def __init__(self, dataset, embodiment: a15.Embodiment, work_dir: Path, settings: TrainSettings,
-                 vqa=None, log=print):
+                 vqa=None, log=print, grounding=None):
         if len(dataset) == 0:
             raise ValueError("the training dataset is empty")
         self.dataset, self.embodiment, self.s = dataset, embodiment, settings
         self.vqa = vqa if vqa is not None else []  # any sequence: a list, or a lazily rendered set
+        self.grounding = grounding if grounding is not None else []
         self.work = Path(work_dir)
         self.work.mkdir(parents=True, exist_ok=True)
         self.log = log
@@ -171,6 +181,28 @@ class Trainer:
                 self.latent_cache[batch.video_keys[i]] = fresh[j]
         return torch.stack([self.latent_cache[k] for k in batch.video_keys])
 
+    def grounding_stage(self) -> list[dict]:
+        """CE on batches of `grounding` VQA samples only (no robot samples, no expert), the vision
+        tower frozen when `freeze_vision`; nothing to do without samples or steps."""
+        schedule = self.s.grounding
+        if not len(self.grounding) or schedule.steps == 0:
+            return []
+        net = self.policy.net
+        net.train()
+        net.model.learnable_tokens.requires_grad_(False)
+        net.vlm.model.visual.requires_grad_(not self.s.freeze_vision)
+        params = [p for p in net.vlm.parameters() if p.requires_grad]
+
+        def loss_fn(step, g):
+            picks = torch.randint(len(self.grounding), (schedule.batch_size,), generator=g).tolist()
+            batch = self.batcher.make([self.grounding[i] for i in picks], g)
+            return compute_losses(self.policy, batch, 1, weights=self.s.weights, generator=g)
+
+        rows = loop.run("grounding", 1, params, {"policy": net}, loss_fn, schedule, self.s.seed,
+                        self.work / "checkpoints", self.csv, lambda: sum(self.skips.counts.values()))
+        net.eval()
+        return rows
+
     def policy_stage(self, stage: int) -> list[dict]:
         schedule = self.s.stage1 if stage == 1 else self.s.stage2
         self.batcher.subtask_prob = self.s.stage1_subtask_prob if stage == 1 else self.s.subtask_prob
@@ -195,7 +227,8 @@ class Trainer:
         t = time.perf_counter()
         self.prepare()
         times["prepare_s"] = time.perf_counter() - t
-        for name, fn in (("stage0", self.stage0), ("stage1", lambda: self.policy_stage(1)),
+        for name, fn in (("stage0", self.stage0), ("grounding", self.grounding_stage),
+                         ("stage1", lambda: self.policy_stage(1)),
                          ("stage2", lambda: self.policy_stage(2))):
             t = time.perf_counter()
             fn()
