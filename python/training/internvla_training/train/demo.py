@@ -1,18 +1,21 @@
 """`python -m internvla_training demo --out DIR`: the demo bundle from scratch, seeded.
 
     python -m internvla_training demo --out DIR [--seed 0] [--train-episodes N] [--work DIR]
-        [--stage0-steps N] [--stage1-steps N] [--stage2-steps N] [--batch B] [--threads 1]
-        [--early-frames 15 --early-weight W] [--no-flow-real-dims] [--flow-samples 4] [--layers LFLF]
-        [--delta-actions]
+        [--stage0-steps N] [--grounding-steps N] [--stage1-steps N] [--stage2-steps N] [--batch B]
+        [--lr LR] [--stage2-lr LR] [--grounding-lr LR] [--vqa N] [--vqa-per-batch K] [--threads 1]
+        [--no-freeze-vision] [--subtask-prob P] [--n-action-steps N] [--layers LFLF] [--size F=V] …
 
 Steps: expert episodes of the planar-arm task (internvla_training.sim: `--train-episodes` training
 episodes and 2 held-out-binding demo episodes, ROS 2 MCAP) → the MCAP dataset (the runtime's `[mcap]`
-alignment) and a synthetic VQA set → stats, the task tokenizer and the FAST fit on the training
-actions → stage 0 (the tiny Wan on the episodes' frames, then frozen) → stage 1 → stage 2 → DIR:
-the bundle in the official layout (config.json, model.safetensors, stats.json, vlm/), embodiment.toml
-with the `[mcap]` map, fast/ (the FAST tokenizer of the labels), planar_arm.urdf, episodes/ (the 2
-held-out demo episodes), training/ (losses.csv, losses.png, report.json). Single-threaded by default:
-on a shared 2-core machine one thread was several times faster per step than two.
+alignment) and synthetic VQA sets of freshly rendered scenes → stats, the task tokenizer and the FAST
+fit on the training actions → stage 0 (the tiny Wan on the episodes' frames, then frozen) → the
+grounding stage (CE on "where is the X block?" alone, the pretrained VLM's role) → stage 1 → stage 2
+→ DIR: the bundle in the official layout (config.json, model.safetensors, stats.json, vlm/),
+embodiment.toml with the `[mcap]` map, fast/ (the FAST tokenizer of the labels), planar_arm.urdf,
+episodes/ (the 2 held-out demo episodes), training/ (losses.csv, losses.png, report.json).
+Single-threaded by default: on a shared 2-core machine one thread was several times faster per step
+than two. The defaults are the recipe measured in examples/demo/README.md (learning rates ≤ 5e-4: at
+2e-3 the tiny VLM sat on a constant answer; the vision tower frozen at its seeded init).
 """
 
 from __future__ import annotations
@@ -132,17 +135,18 @@ def parse(argv):
     p.add_argument("--single-block-episodes", type=int, default=0,
                    help="extra training episodes whose scene holds only the named block: the place can be "
                         "read from the image alone, an easy case next to the colour-to-place binding")
-    p.add_argument("--vqa", type=int, default=200, help="VQA samples (1 per batch)")
+    p.add_argument("--vqa", type=int, default=50_000,
+                   help="VQA scenes mixed into stages 1 and 2 (--vqa-per-batch of each batch), each rendered when drawn")
     p.add_argument("--stage0-steps", type=int, default=100)
-    p.add_argument("--grounding-steps", type=int, default=0,
+    p.add_argument("--grounding-steps", type=int, default=6000,
                    help="steps of the grounding stage before stage 1: CE on 'where is the X block?' VQA "
                         "over fresh scenes alone (0: none)")
     p.add_argument("--grounding-lr", type=float, default=3e-4)
-    p.add_argument("--stage1-steps", type=int, default=150)
+    p.add_argument("--stage1-steps", type=int, default=1500)
     p.add_argument("--stage2-steps", type=int, default=1200)
     p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--lr", type=float, default=2e-3, help="peak learning rate of stages 1 and 2")
-    p.add_argument("--stage2-lr", type=float, help="stage 2's peak learning rate (default: --lr)")
+    p.add_argument("--lr", type=float, default=2e-4, help="peak learning rate of stage 1 (and 2)")
+    p.add_argument("--stage2-lr", type=float, default=5e-4, help="stage 2's peak learning rate")
     p.add_argument("--vqa-blocks", type=int, nargs=2, metavar=("MIN", "MAX"),
                    help="blocks per VQA scene (default: the episodes' 2 to 3; 1 3 adds lone-block scenes, "
                         "where the place is read without finding a colour)")
@@ -163,17 +167,23 @@ def parse(argv):
     p.add_argument("--subtask", action=argparse.BooleanOptionalAction, default=True,
                    help="label each sample with its target's place (\"far left\") as the subtask text "
                         "(default; --no-subtask: FAST tokens only)")
-    p.add_argument("--subtask-prob", type=float, default=0.5,
-                   help="share of the robot samples whose assistant turn carries the subtask")
+    p.add_argument("--subtask-prob", type=float, default=0.0,
+                   help="share of stage 2's robot samples whose assistant turn carries the subtask (default 0: "
+                        "the expert reads the prefix without it, as at inference; at 0.5 closed-loop success "
+                        "fell from 34 %% to 18 %%, 2026-12-24)")
     p.add_argument("--stage1-subtask-prob", type=float, default=1.0,
                    help="the same in stage 1 (CE only, the expert is not trained there)")
-    p.add_argument("--vqa-per-batch", type=int, default=1, help="VQA samples in each batch")
+    p.add_argument("--vqa-per-batch", type=int, default=2, help="VQA samples in each batch of stages 1 and 2")
     p.add_argument("--size", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a ModelSize width or depth (hidden, intermediate, heads, head_dim, vision_hidden, "
                         "vision_depth, vision_heads, expert_hidden, …); repeatable")
-    p.add_argument("--freeze-vision", action=argparse.BooleanOptionalAction, default=False,
+    p.add_argument("--freeze-vision", action=argparse.BooleanOptionalAction, default=True,
                    help="keep the vision tower at its seeded init in stages 1 and 2 (its random features "
                         "carry the blocks' places; trained from scratch at the LM's rate it lost them)")
+    p.add_argument("--n-action-steps", type=int, default=10,
+                   help="the bundle's n_action_steps: actions executed per chunk before the policy re-plans "
+                        "(closed-loop and `internvla infer` default to it; the official default is the whole "
+                        "50-step chunk, open loop for 5 s)")
     p.add_argument("--delta-actions", action="store_true",
                    help="predict the targets relative to the state (the runtime adds the state back); default: "
                         "absolute joint targets, whose chunk ends at the named block's IK whatever the start")
@@ -182,6 +192,9 @@ def parse(argv):
 
 def main(argv=None) -> int:
     args = parse(sys.argv[1:] if argv is None else argv)
+    chunk = a15.POLICY_CONFIG_DEFAULTS["chunk_size"]
+    if not 1 <= args.n_action_steps <= chunk:
+        raise SystemExit(f"--n-action-steps {args.n_action_steps}: expected 1 to the chunk's {chunk}")
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     from ..data import EpisodeDataset, SimVqaDataset
@@ -217,7 +230,7 @@ def main(argv=None) -> int:
     for sched, steps in ((s.stage0, args.stage0_steps), (s.stage1, args.stage1_steps), (s.stage2, args.stage2_steps)):
         sched.steps, sched.batch_size, sched.bf16 = steps, args.batch, args.bf16
     s.stage1.lr = args.lr
-    s.stage2.lr = args.stage2_lr if args.stage2_lr is not None else args.lr
+    s.stage2.lr = args.stage2_lr
     s.weights.flow_real_dims_only = args.flow_real_dims
     s.weights.flow_samples = args.flow_samples
     s.subtask_prob = args.subtask_prob
@@ -229,6 +242,7 @@ def main(argv=None) -> int:
     trainer = Trainer(weighted, demo_embodiment(toml_text, delta=args.delta_actions), work, s, vqa=vqa,
                       grounding=grounding)
     times = trainer.run_all()
+    trainer.policy.config["n_action_steps"] = args.n_action_steps
     mcap = toml_text[toml_text.index("[mcap]"):]
     trainer.export(args.out, mcap)
     shutil.copyfile(URDF_PATH, args.out / Path(URDF_PATH).name)
@@ -249,7 +263,7 @@ def main(argv=None) -> int:
               "flow_samples": args.flow_samples, "subtask": args.subtask,
               "subtask_prob": args.subtask_prob,
               "stage1_subtask_prob": args.stage1_subtask_prob, "vqa_per_batch": args.vqa_per_batch, "layers": [str(x) for x in s.size.layer_types],
-              "size": dataclasses.asdict(s.size), "bf16": args.bf16, "delta_actions": args.delta_actions, "freeze_vision": args.freeze_vision,
+              "size": dataclasses.asdict(s.size), "bf16": args.bf16, "delta_actions": args.delta_actions, "freeze_vision": args.freeze_vision, "n_action_steps": args.n_action_steps,
               "skipped": dict(trainer.skips.counts),
               "seconds": {"episodes": round(t_episodes, 1), **{k: round(v, 1) for k, v in times.items()},
                           "total": round(time.perf_counter() - clock, 1)}}
