@@ -324,6 +324,16 @@ def test_grounding_stage_trains_the_vlm_on_vqa_alone(setup, tmp_path):
     assert Trainer(setup["data"], setup["emb"], tmp_path / "w2", s, log=lambda *_: None).grounding_stage() == []
 
 
+def test_grounding_probe_of_the_demo_bundle():
+    """`train.grounding --bundle`: the demo bundle's VLM, loaded from disk, answers fresh "where is
+    the X block?" scenes; the accuracies are fractions of the scenes asked, per block count."""
+    from internvla_training.environment import REPO_ROOT
+    from internvla_training.train.grounding import bundle_accuracy
+    acc = bundle_accuracy(REPO_ROOT / "examples" / "demo", scenes=4)
+    assert set(acc) == {"1-1 blocks", "2-3 blocks"}
+    assert all(v in (0.0, 0.25, 0.5, 0.75, 1.0) for v in acc.values()), acc
+
+
 def test_demo_layer_pattern():
     from internvla_training.train.demo import layer_pattern
     assert layer_pattern("lfLF") == (L, F, L, F)

@@ -9,6 +9,11 @@ quick check between recipe changes (examples/demo/README.md has the runs).
 
 `--copy-control` appends the answer's first word to the instruction: a copy task the VLM learns in
 a few hundred steps, which tells a broken loss or label apart from a VLM that cannot see.
+
+    python -m internvla_training.train.grounding --bundle examples/demo [--scenes 96]
+
+measures a trained bundle's VLM instead (PyTorch, as loaded from disk): the first answer token's
+accuracy on fresh "where is the X block?" scenes of one block and of two to three, as JSON.
 """
 
 from __future__ import annotations
@@ -70,7 +75,9 @@ def first_token_accuracy(policy, batcher, samples: list[dict]) -> float:
 def parse(argv):
     p = argparse.ArgumentParser(prog="python -m internvla_training.train.grounding", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", type=Path, required=True, help="work folder (episodes, tokenizer, history.json)")
+    p.add_argument("--out", type=Path, help="work folder (episodes, tokenizer, history.json)")
+    p.add_argument("--bundle", type=Path, help="measure this bundle's VLM instead of training one")
+    p.add_argument("--scenes", type=int, default=96, help="with --bundle: fresh scenes per block count")
     p.add_argument("--episodes", type=int, default=300, help="training episodes (distinct scenes)")
     p.add_argument("--episode-steps", type=int, default=40, help="frames per generated episode")
     p.add_argument("--blocks", type=int, nargs=2, default=(1, 1), metavar=("MIN", "MAX"),
@@ -79,7 +86,7 @@ def parse(argv):
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--every", type=int, default=500)
     p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--lr", type=float, default=5e-4, help="AdamW peak (at 2e-3 the tiny VLM sat on a constant answer)")
     p.add_argument("--size", action="append", default=[], metavar="FIELD=VALUE", help="ModelSize override")
     p.add_argument("--vqa-scenes", type=int, default=0,
                    help="train on this many freshly rendered VQA scenes (\"where is the red block?\" → "
@@ -88,11 +95,32 @@ def parse(argv):
     p.add_argument("--first-token-only", action="store_true", help="label only the answer's first token")
     p.add_argument("--copy-control", action="store_true", help="append the answer's first word to the instruction")
     p.add_argument("--seed", type=int, default=0)
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if (args.out is None) == (args.bundle is None):
+        p.error("give --out DIR (train a fresh VLM) or --bundle DIR (measure a trained one)")
+    return args
+
+
+def bundle_accuracy(bundle: Path, scenes: int, seed: int = 424_242) -> dict[str, float]:
+    """First answer-token accuracy of a bundle's VLM on fresh "where is the X block?" scenes (a seed
+    stream of their own), per block count."""
+    from ..a15.bundle import load_bundle
+    from .samples import Batcher
+    policy = load_bundle(bundle)
+    batcher = Batcher(policy, None, subtask_prob=1.0)
+    out = {}
+    for blocks in ((1, 1), (2, 3)):
+        data = SimVqaDataset(scenes, seed=seed, blocks=blocks, ask="where is", cacheable=False)
+        out[f"{blocks[0]}-{blocks[1]} blocks"] = first_token_accuracy(policy, batcher, [data[i] for i in range(scenes)])
+    return out
 
 
 def main(argv=None) -> int:
     args = parse(sys.argv[1:] if argv is None else argv)
+    if args.bundle is not None:
+        torch.set_num_threads(1)
+        print(json.dumps({"bundle": str(args.bundle), **bundle_accuracy(args.bundle, args.scenes)}))
+        return 0
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
     blocks = tuple(args.blocks)
