@@ -16,8 +16,8 @@ use crate::backend::{
     NormOp, Storage, UnaryOp,
 };
 use crate::{DType, Device, Error, Result};
-use half::bf16;
 pub(crate) use fastmath::dispatch;
+use half::bf16;
 use packed_gemm::PackedWeight;
 use rayon::prelude::*;
 

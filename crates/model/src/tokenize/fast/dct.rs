@@ -160,7 +160,11 @@ impl Blocks {
                 blocks.push(block);
             }
         }
-        Self { blocks, per_row, dim }
+        Self {
+            blocks,
+            per_row,
+            dim,
+        }
     }
 
     #[inline(always)]
