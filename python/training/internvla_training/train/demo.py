@@ -178,7 +178,7 @@ def parse(argv):
                    help="override a ModelSize width or depth (hidden, intermediate, heads, head_dim, vision_hidden, "
                         "vision_depth, vision_heads, expert_hidden, …); repeatable")
     p.add_argument("--freeze-vision", action=argparse.BooleanOptionalAction, default=True,
-                   help="keep the vision tower at its seeded init in stages 1 and 2 (its random features "
+                   help="keep the vision tower at its seeded init after stage 0 (its random features "
                         "carry the blocks' places; trained from scratch at the LM's rate it lost them)")
     p.add_argument("--n-action-steps", type=int, default=10,
                    help="the bundle's n_action_steps: actions executed per chunk before the policy re-plans "
