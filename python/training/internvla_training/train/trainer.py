@@ -55,11 +55,10 @@ class TrainSettings:
     wan_dir: Path | None = None  # a diffusers Wan directory; None: the tiny one, trained in stage 0
     stats_samples: int = 2000  # samples read for stats and the FAST fit (evenly spaced)
     # Keep the vision tower (patch embedding to merger) at its seeded init in the grounding stage and
-    # stages 1 and 2. A tiny
-    # tower trained from scratch at the LM's learning rate lost the block's place from its tokens
-    # within a few hundred steps (measured 2026-12-24: the VLM named a lone block's row at 73 %
-    # after 250 steps, then at chance for good), while the frozen init tower's tokens carry it
-    # (a linear probe reads the row at 98.8 %).
+    # stages 1 and 2. A tiny tower trained from scratch at the LM's learning rate lost the block's
+    # place from its tokens within a few hundred steps (measured 2026-12-24: the VLM named a lone
+    # block's row at 73 % of its training scenes after 250 steps, then at chance for good), while
+    # the frozen init tower's tokens carry it (a linear probe reads the row at 98.8 %).
     freeze_vision: bool = False
 
 
