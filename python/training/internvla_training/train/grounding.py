@@ -117,11 +117,10 @@ def bundle_accuracy(bundle: Path, scenes: int, seed: int = 424_242) -> dict[str,
 
 def main(argv=None) -> int:
     args = parse(sys.argv[1:] if argv is None else argv)
+    torch.set_num_threads(1)
     if args.bundle is not None:
-        torch.set_num_threads(1)
         print(json.dumps({"bundle": str(args.bundle), **bundle_accuracy(args.bundle, args.scenes)}))
         return 0
-    torch.set_num_threads(1)
     torch.manual_seed(args.seed)
     blocks = tuple(args.blocks)
     eps = args.out / "episodes"

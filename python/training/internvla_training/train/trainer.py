@@ -124,7 +124,7 @@ class Trainer:
             raise RuntimeError(f"no usable samples for the stats: {self.skips.report()}")
         stats = {emb.robot: state_action_stats(picked, emb.state_dim, emb.action_dim, emb.action_delta)}
         # The VQA texts from evenly spaced samples (a lazily rendered set is not rendered whole).
-        questions = [self.vqa[i] for i in evenly(len(self.vqa), s.stats_samples)] if len(self.vqa) else []
+        questions = [self.vqa[i] for i in evenly(len(self.vqa), s.stats_samples)]
         texts = sorted({x["task"] for x in picked} | {x.get("subtask") or "" for x in picked}
                        | {q.get("question", q.get("task", "")) for q in questions}
                        | {q.get("answer", "") for q in questions})
@@ -188,36 +188,37 @@ class Trainer:
         if not len(self.grounding) or schedule.steps == 0:
             return []
         net = self.policy.net
-        net.train()
         net.model.learnable_tokens.requires_grad_(False)
         net.vlm.model.visual.requires_grad_(not self.s.freeze_vision)
-        params = [p for p in net.vlm.parameters() if p.requires_grad]
 
         def loss_fn(step, g):
             picks = torch.randint(len(self.grounding), (schedule.batch_size,), generator=g).tolist()
             batch = self.batcher.make([self.grounding[i] for i in picks], g)
             return compute_losses(self.policy, batch, 1, weights=self.s.weights, generator=g)
 
-        rows = loop.run("grounding", 1, params, {"policy": net}, loss_fn, schedule, self.s.seed,
-                        self.work / "checkpoints", self.csv, lambda: sum(self.skips.counts.values()))
-        net.eval()
-        return rows
+        return self._train_policy("grounding", 1, net.vlm.parameters(), loss_fn, schedule)
 
     def policy_stage(self, stage: int) -> list[dict]:
         schedule = self.s.stage1 if stage == 1 else self.s.stage2
         self.batcher.subtask_prob = self.s.stage1_subtask_prob if stage == 1 else self.s.subtask_prob
         net = self.policy.net
-        net.train()
         net.model.learnable_tokens.requires_grad_(not self.policy.config["freeze_learnable_tokens"])
         net.vlm.model.visual.requires_grad_(not self.s.freeze_vision)
-        params = [p for p in net.parameters() if p.requires_grad]
 
         def loss_fn(step, g):
             batch = self.batcher.make(self.batch_samples(g, schedule.batch_size), g)
             latents = self.latents(batch) if (stage >= 2 and batch.video is not None) else None
             return compute_losses(self.policy, batch, stage, self.video, latents, self.s.weights, g)
 
-        rows = loop.run(f"stage{stage}", stage, params, {"policy": net}, loss_fn, schedule, self.s.seed,
+        return self._train_policy(f"stage{stage}", stage, net.parameters(), loss_fn, schedule)
+
+    def _train_policy(self, name: str, stage: int, parameters, loss_fn, schedule: loop.Schedule) -> list[dict]:
+        """`loop.run` over those of `parameters` that require grad, the policy in train mode, then
+        back in eval mode."""
+        net = self.policy.net
+        net.train()
+        params = [p for p in parameters if p.requires_grad]
+        rows = loop.run(name, stage, params, {"policy": net}, loss_fn, schedule, self.s.seed,
                         self.work / "checkpoints", self.csv, lambda: sum(self.skips.counts.values()))
         net.eval()
         return rows
