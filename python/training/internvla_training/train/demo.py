@@ -145,7 +145,7 @@ def parse(argv):
     p.add_argument("--stage1-steps", type=int, default=1500)
     p.add_argument("--stage2-steps", type=int, default=1200)
     p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--lr", type=float, default=2e-4, help="peak learning rate of stage 1 (and 2)")
+    p.add_argument("--lr", type=float, default=2e-4, help="stage 1's peak learning rate")
     p.add_argument("--stage2-lr", type=float, default=5e-4, help="stage 2's peak learning rate")
     p.add_argument("--vqa-blocks", type=int, nargs=2, metavar=("MIN", "MAX"),
                    help="blocks per VQA scene (default: the episodes' 2 to 3; 1 3 adds lone-block scenes, "
@@ -200,6 +200,7 @@ def main(argv=None) -> int:
     from ..data import EpisodeDataset, SimVqaDataset
     from ..sim import URDF_PATH
     from ..sim.episodes import generate_episodes
+    from ..sim.scene import BLOCKS
 
     clock = time.perf_counter()
     work = args.work or args.out.with_name(args.out.name + ".work")
@@ -216,7 +217,7 @@ def main(argv=None) -> int:
     # Each VQA sample is its own scene, rendered when drawn and never cached: the VLM must learn
     # to find the named block in new scenes, not remember the training episodes' few hundred.
     vqa = SimVqaDataset(args.vqa, seed=args.seed, cacheable=False,
-                        **({"blocks": tuple(args.vqa_blocks)} if args.vqa_blocks else {}))
+                        blocks=tuple(args.vqa_blocks) if args.vqa_blocks else BLOCKS)
     # The grounding stage's scenes: a seed stream of their own, one to three blocks (a lone block
     # is the easy case: its place is read without matching a colour).
     grounding = SimVqaDataset(10**6, seed=args.seed + GROUNDING_SEED_OFFSET, blocks=(1, 3), ask="where is",
