@@ -4,13 +4,14 @@
 //! f32 and bf16 (`python/training/bench_policy_baseline.py`), all in one run. Prints per-stage
 //! times (best of N), peak RSS, achieved GFLOP/s and the fraction of the peak measured here, and
 //! a small-preset check that both sides compute the same result (the tiny policy bundles against
-//! their PyTorch goldens, f32 and bf16-fast).
+//! their PyTorch goldens, f32 and bf16-fast). Then both of our modes again on one thread, against
+//! the one-thread peaks (`--no-one-thread` skips it).
 //!
 //! Each side runs in its own process, one after another (never two models in memory; peak RSS
 //! per mode): PyTorch as a Python subprocess, each of our modes as this binary re-run with
 //! `--child MODE`.
 //!
-//! `cargo bench -p internvla-runtime --bench control_step [-- --repeats N --no-baseline
+//! `cargo bench -p internvla-runtime --bench control_step [-- --repeats N --no-baseline --no-one-thread
 //!  --json FILE --modes bf16-fast,f32]`
 
 use internvla_model::config::Qwen35Config;
@@ -218,11 +219,16 @@ fn child(mode: &str, repeats: usize, inputs: Option<&Path>) {
     );
 }
 
-/// Runs `--child mode` as a fresh process of this binary and returns its JSON line.
-fn ours(mode: &str, repeats: usize, inputs: Option<&Path>) -> Option<Value> {
+/// Runs `--child mode` as a fresh process of this binary and returns its JSON line. `one_thread`:
+/// the child's rayon pool (every GEMM and attention loop) gets one thread, as when the other vCPU
+/// is busy with the robot's own work.
+fn ours(mode: &str, repeats: usize, inputs: Option<&Path>, one_thread: bool) -> Option<Value> {
     let exe = std::env::current_exe().ok()?;
     let mut cmd = std::process::Command::new(exe);
     cmd.args(["--child", mode, "--repeats", &repeats.to_string()]);
+    if one_thread {
+        cmd.env("RAYON_NUM_THREADS", "1");
+    }
     if let Some(p) = inputs {
         cmd.arg("--inputs").arg(p);
     }
@@ -259,8 +265,17 @@ fn main() {
     });
     let mut runs: BTreeMap<String, Value> = BTreeMap::new();
     for mode in &args.modes {
-        if let Some(v) = ours(mode, args.repeats, inputs.as_deref()) {
+        if let Some(v) = ours(mode, args.repeats, inputs.as_deref(), false) {
             runs.insert(mode.clone(), v);
+        }
+    }
+    let mut one_thread: BTreeMap<String, Value> = BTreeMap::new();
+    if !args.no_one_thread {
+        for mode in &args.modes {
+            eprintln!("{mode} on one thread:");
+            if let Some(v) = ours(mode, args.repeats, inputs.as_deref(), true) {
+                one_thread.insert(mode.clone(), v);
+            }
         }
     }
     // The ceilings of the instruction streams this CPU has: AVX-512 FMA, else AVX2 FMA for f32;
@@ -272,14 +287,20 @@ fn main() {
     };
     let peak = |kind, t| cpu_kernels::peak_gflops(kind, t, 400).unwrap_or(f64::NAN);
     let (f32_peak, f32_peak1) = (peak(f32_kind.0, threads), peak(f32_kind.0, 1));
-    let (bf16_peak, bf16_label) =
-        if let Some(p) = cpu_kernels::peak_gflops(Peak::Bf16Amx, threads, 400) {
+    let bf16_peak_on = |t| {
+        if let Some(p) = cpu_kernels::peak_gflops(Peak::Bf16Amx, t, 400) {
             (p, "AMX tdpbf16ps")
-        } else if let Some(p) = cpu_kernels::peak_gflops(Peak::Bf16Avx512, threads, 400) {
+        } else if let Some(p) = cpu_kernels::peak_gflops(Peak::Bf16Avx512, t, 400) {
             (p, "vdpbf16ps")
         } else {
-            (f32_peak, "no bf16 instructions here: the f32 FMA peak")
-        };
+            (
+                peak(f32_kind.0, t),
+                "no bf16 instructions here: the f32 FMA peak",
+            )
+        }
+    };
+    let (bf16_peak, bf16_label) = bf16_peak_on(threads);
+    let bf16_peak1 = bf16_peak_on(1).0;
     let check = preset_check();
     let _ = std::fs::remove_dir_all(&scratch);
 
@@ -294,15 +315,15 @@ fn main() {
         "measured peak here: f32 {} {f32_peak:.0} GFLOP/s ({threads} threads; {f32_peak1:.0} on 1), bf16 {bf16_peak:.0} GFLOP/s ({bf16_label})",
         f32_kind.1
     );
-    println!("work model (linear + attention FLOPs): vision {:.0} GFLOP, prefix {:.0} GFLOP, expert step {:.0} GFLOP", work.vision / 1e9, work.prefix / 1e9, work.step / 1e9);
-    let columns: Vec<(&str, Option<&Value>, f64)> = vec![
-        ("ours f32", runs.get("f32"), f32_peak),
-        ("ours bf16-fast", runs.get("bf16-fast"), bf16_peak),
-        ("torch f32", torch_f32.as_ref(), f32_peak),
-        ("torch bf16", torch_bf16.as_ref(), bf16_peak),
+    println!("work model (linear + attention FLOPs): vision {:.0} GFLOP, prefix {:.0} GFLOP, expert step {:.0} GFLOP over foresight + actions (PyTorch), {:.0} GFLOP over the actions after a {:.0} GFLOP foresight pass (ours)", work.vision / 1e9, work.prefix / 1e9, work.step / 1e9, work.step_cached / 1e9, work.foresight / 1e9);
+    let columns: Vec<parts::Column> = vec![
+        ("ours f32", runs.get("f32"), f32_peak, true),
+        ("ours bf16-fast", runs.get("bf16-fast"), bf16_peak, true),
+        ("torch f32", torch_f32.as_ref(), f32_peak, false),
+        ("torch bf16", torch_bf16.as_ref(), bf16_peak, false),
     ];
     parts::print_table(&columns, &work);
-    for (name, run, _) in &columns {
+    for (name, run, _, _) in &columns {
         if let Some(r) = run {
             println!(
                 "{name:<15} peak RSS {:>7.0} MB{}",
@@ -315,6 +336,19 @@ fn main() {
         }
     }
     parts::print_ratios(&columns);
+    if !one_thread.is_empty() {
+        println!("\none thread (RAYON_NUM_THREADS=1, the other vCPU free), % of the one-thread peak (f32 {f32_peak1:.0}, bf16 {bf16_peak1:.0} GFLOP/s; target >= 55%):");
+        let single: Vec<parts::Column> = vec![
+            ("ours f32 1t", one_thread.get("f32"), f32_peak1, true),
+            (
+                "ours bf16-fast 1t",
+                one_thread.get("bf16-fast"),
+                bf16_peak1,
+                true,
+            ),
+        ];
+        parts::print_table(&single, &work);
+    }
     println!("small-preset check (tiny policy bundles, our actions vs their PyTorch f32 goldens, max |Δ|):");
     for line in &check {
         println!("  {line}");
@@ -333,8 +367,9 @@ fn main() {
         };
         let out = json!({
             "threads": threads, "repeats": args.repeats, "prompt_len": prompt_len,
-            "peak_gflops": {"f32": f32_peak, "bf16": bf16_peak, "f32_one_thread": f32_peak1},
+            "peak_gflops": {"f32": f32_peak, "bf16": bf16_peak, "f32_one_thread": f32_peak1, "bf16_one_thread": bf16_peak1},
             "ours": {"f32": stage(runs.get("f32"), true), "bf16_fast": stage(runs.get("bf16-fast"), true)},
+            "ours_one_thread": {"f32": stage(one_thread.get("f32"), true), "bf16_fast": stage(one_thread.get("bf16-fast"), true)},
             "torch": {"f32": stage(torch_f32.as_ref(), true), "bf16": stage(torch_bf16.as_ref(), true)},
             "check": check,
         });

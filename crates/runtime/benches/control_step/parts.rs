@@ -11,6 +11,7 @@ use std::path::PathBuf;
 pub struct Args {
     pub repeats: usize,
     pub no_baseline: bool,
+    pub no_one_thread: bool,
     pub json: Option<PathBuf>,
     pub modes: Vec<String>,
     pub child: Option<String>,
@@ -32,6 +33,7 @@ impl Args {
                 .unwrap_or(3usize)
                 .max(1),
             no_baseline: args.iter().any(|a| a == "--no-baseline"),
+            no_one_thread: args.iter().any(|a| a == "--no-one-thread"),
             json: value("--json").map(PathBuf::from),
             // The fast mode first: the smaller process, and its peak RSS untouched by the other.
             modes: value("--modes")
@@ -51,7 +53,13 @@ impl Args {
 pub struct Work {
     pub vision: f64,
     pub prefix: f64,
+    /// An Euler step that runs the 50 foresight and 50 action tokens (PyTorch recomputes the
+    /// foresight every step).
     pub step: f64,
+    /// An Euler step over the 50 action tokens alone, against the cached foresight K/V (ours).
+    pub step_cached: f64,
+    /// The foresight tokens once, after the prefix (ours, before the steps).
+    pub foresight: f64,
 }
 
 pub fn flops(prompt_len: usize) -> Work {
@@ -93,10 +101,14 @@ pub fn flops(prompt_len: usize) -> Work {
         + lin(50.0, 1024.0, 1024.0)
         + lin(50.0, 32.0, 1024.0);
     let step = stack(1024.0, 3072.0, 100.0, p + 100.0) + heads;
+    let step_cached = stack(1024.0, 3072.0, 50.0, p + 100.0) + heads;
+    let foresight = stack(1024.0, 3072.0, 50.0, p + 50.0);
     Work {
         vision: 2.0 * view,
         prefix,
         step,
+        step_cached,
+        foresight,
     }
 }
 
@@ -104,24 +116,40 @@ fn stage(run: &Value, key: &str) -> Option<f64> {
     run["stages_ms"][key].as_f64()
 }
 
-/// Per stage: ms, GFLOP/s, % of the peak of that side's precision.
-pub fn print_table(columns: &[(&str, Option<&Value>, f64)], work: &Work) {
+/// One column of the tables: its name, its run's JSON line, the peak its GFLOP/s are a fraction
+/// of, and whether it caches the foresight (its steps then do `Work::step_cached`).
+pub type Column<'a> = (&'a str, Option<&'a Value>, f64, bool);
+
+/// Per stage: ms, GFLOP/s (of the work that side does), % of the peak of that side's precision.
+pub fn print_table(columns: &[Column], work: &Work) {
     print!("{:<10}", "stage");
-    for (name, _, _) in columns {
+    for (name, _, _, _) in columns {
         print!(" {:>24}", format!("{name} ms (GF/s, %pk)"));
     }
     println!();
-    let mut rows: Vec<(String, f64)> = vec![
-        ("preprocess".into(), 0.0),
-        ("vision".into(), work.vision),
-        ("prefix".into(), work.prefix),
-    ];
-    rows.extend((0..10).map(|k| (format!("step_{k}"), work.step)));
-    rows.push(("steps".into(), 10.0 * work.step));
-    rows.push(("total".into(), work.vision + work.prefix + 10.0 * work.step));
-    for (key, flop) in rows {
+    let rows = ["preprocess", "vision", "prefix", "foresight"]
+        .into_iter()
+        .map(String::from)
+        .chain((0..10).map(|k| format!("step_{k}")))
+        .chain(["steps", "total"].map(String::from));
+    for key in rows {
         print!("{key:<10}");
-        for (_, run, peak) in columns {
+        for (_, run, peak, cached) in columns {
+            let step = if *cached { work.step_cached } else { work.step };
+            let flop = match key.as_str() {
+                "vision" => work.vision,
+                "prefix" => work.prefix,
+                "foresight" if *cached => work.foresight,
+                k if k.starts_with("step_") => step,
+                "steps" => 10.0 * step,
+                "total" => {
+                    work.vision
+                        + work.prefix
+                        + 10.0 * step
+                        + if *cached { work.foresight } else { 0.0 }
+                }
+                _ => 0.0,
+            };
             let ms = run.and_then(|r| match key.as_str() {
                 "steps" => (0..10)
                     .map(|k| stage(r, &format!("step_{k}")))
@@ -143,7 +171,7 @@ pub fn print_table(columns: &[(&str, Option<&Value>, f64)], work: &Work) {
 }
 
 /// Speed-ups of our modes over each PyTorch baseline, per headline stage.
-pub fn print_ratios(columns: &[(&str, Option<&Value>, f64)]) {
+pub fn print_ratios(columns: &[Column]) {
     let [ours_f32, ours_fast, torch_f32, torch_bf16] = [0, 1, 2, 3].map(|i| columns[i].1);
     println!("speed-up (PyTorch ms / ours ms, same run):");
     for (name, ours) in [("f32", ours_f32), ("bf16-fast", ours_fast)] {

@@ -379,15 +379,15 @@ impl FastBpe {
         }
     }
 
-    /// The text the ByteLevel decoder makes of `ids` (unknown ids dropped, invalid UTF-8 → U+FFFD).
-    pub(super) fn decode(&self, ids: &[u32], bytes: &mut Vec<u8>) -> String {
+    /// The bytes the ByteLevel decoder makes of `ids` (unknown ids dropped), before the UTF-8
+    /// check (invalid UTF-8 becomes U+FFFD when read as text).
+    pub(super) fn decode_bytes(&self, ids: &[u32], bytes: &mut Vec<u8>) {
         bytes.clear();
         for id in ids {
             if let Some(Some(piece)) = self.pieces.get(*id as usize) {
                 bytes.extend_from_slice(piece);
             }
         }
-        String::from_utf8_lossy(bytes).into_owned()
     }
 }
 

@@ -39,6 +39,7 @@ pub use fit::{fit, FitOptions, FitReport};
 
 use super::error::{Result, TokenizeError};
 use super::text::{clean_up_tokenization, read_json};
+use std::ops::ControlFlow;
 
 /// Largest Unicode scalar value.
 const MAX_CODE_POINT: f64 = 0x10FFFF as f64;
@@ -366,23 +367,44 @@ impl FastTokenizer {
 
     /// The coefficients (`ord(c) + min_token`) of a token list, as the official decode reads them.
     pub fn coefficients(&self, ids: &[u32]) -> Result<Vec<i64>> {
-        let text = match &self.fast_bpe {
-            Some(fast) => SCRATCH.with(|cell| match cell.try_borrow_mut() {
-                Ok(mut scratch) => fast.decode(ids, &mut scratch.1),
-                Err(_) => fast.decode(ids, &mut Vec::new()),
-            }),
-            None => self.decode_text_via_tokenizers(ids)?,
+        let min_token = self.config.min_token;
+        let of_text = |text: &str| -> Vec<i64> {
+            text.chars()
+                .map(|c| i64::from(u32::from(c)) + min_token)
+                .collect()
         };
-        let text = if self.clean_up_spaces {
+        let Some(fast) = &self.fast_bpe else {
+            let text = self.decode_text_via_tokenizers(ids)?;
+            return Ok(of_text(&self.cleaned_up(text)));
+        };
+        let text = SCRATCH.with(|cell| {
+            let mut spare = Vec::new();
+            let mut borrowed = cell.try_borrow_mut();
+            let bytes = match borrowed.as_mut() {
+                Ok(s) => &mut s.1,
+                Err(_) => &mut spare,
+            };
+            fast.decode_bytes(ids, bytes);
+            // Valid UTF-8 (what a well-formed token list gives) is read in place; only invalid
+            // bytes need the lossy copy, which puts U+FFFD where they were.
+            match std::str::from_utf8(bytes) {
+                Ok(text) if !self.clean_up_spaces => ControlFlow::Break(of_text(text)),
+                _ => ControlFlow::Continue(String::from_utf8_lossy(bytes).into_owned()),
+            }
+        });
+        match text {
+            ControlFlow::Break(read_in_place) => Ok(read_in_place),
+            ControlFlow::Continue(text) => Ok(of_text(&self.cleaned_up(text))),
+        }
+    }
+
+    /// `clean_up_tokenization` when the tokenizer config asks for it.
+    fn cleaned_up(&self, text: String) -> String {
+        if self.clean_up_spaces {
             clean_up_tokenization(&text)
         } else {
             text
-        };
-        let min_token = self.config.min_token;
-        Ok(text
-            .chars()
-            .map(|c| i64::from(u32::from(c)) + min_token)
-            .collect())
+        }
     }
 
     /// Decodes one token list into a (horizon, dim) chunk.
