@@ -20,6 +20,7 @@
 //! Decoding maps ids to the bytes the ByteLevel decoder produces and applies `from_utf8_lossy`.
 //! Tests compare both directions with the `tokenizers` pipeline on every test chunk.
 
+use super::runs::{Merges, RunScratch};
 use serde_json::Value;
 use tokenizers::utils::SysRegex;
 use tokenizers::Tokenizer;
@@ -28,12 +29,12 @@ use tokenizers::Tokenizer;
 const BYTE_LEVEL_PATTERN: &str =
     r"'s|'t|'re|'ve|'m|'ll|'d| ?\p{L}+| ?\p{N}+| ?[^\s\p{L}\p{N}]+|\s+(?!\S)|\s+";
 
-const NONE: u32 = u32::MAX;
+pub(super) const NONE: u32 = u32::MAX;
 
 /// Token pair → merge rank: open addressing, one u64 per slot (`left:16 | right:16 | rank:32`), so
 /// a FAST table (8192 slots, load ≤ 1/4) is 64 KiB. Vocabularies past 65536 ids are not taken
 /// by the fast path.
-struct PairMap {
+pub(super) struct PairMap {
     slots: Vec<u64>,
     mask: usize,
     shift: u32,
@@ -67,7 +68,7 @@ impl PairMap {
     }
 
     #[inline]
-    fn rank(&self, a: u32, b: u32) -> u32 {
+    pub(super) fn rank(&self, a: u32, b: u32) -> u32 {
         let key = (a << 16) | b;
         let mut slot = self.hash(key);
         loop {
@@ -117,6 +118,7 @@ pub(super) struct Scratch {
     entry_pos: Vec<u32>,
     entry_next: Vec<u32>,
     bucket: Vec<u32>,
+    runs: RunScratch,
 }
 
 impl FastBpe {
@@ -266,7 +268,7 @@ impl FastBpe {
         for cp in code_points {
             self.push_char(*cp, s);
         }
-        self.merge_symbols(s, out);
+        self.merge(s, out);
     }
 
     #[inline]
@@ -294,10 +296,49 @@ impl FastBpe {
         for c in piece.chars() {
             self.push_char(u32::from(c), s);
         }
-        self.merge_symbols(s, out);
+        self.merge(s, out);
     }
 
-    /// `Word::merge_all` on the symbols in `s.ids`, appending the result to `out`.
+    /// `Word::merge_all` on the symbols in `s.ids` (by runs, see `runs.rs`), appending the result
+    /// to `out`.
+    fn merge(&self, s: &mut Scratch, out: &mut Vec<u32>) {
+        let merges = Merges {
+            merges: &self.merges,
+            pairs: &self.pairs,
+        };
+        merges.merge_runs(&s.ids, &mut s.runs, out);
+    }
+
+    /// Ids of `text` with every piece merged symbol by symbol (`merge_symbols`): the reference
+    /// the run merge is tested against.
+    #[cfg(test)]
+    pub(super) fn encode_by_symbols(&self, text: &str, out: &mut Vec<u32>) {
+        let mut s = Scratch::default();
+        out.clear();
+        let mut last = 0;
+        let mut pieces = Vec::new();
+        for (start, end) in self.regex.find_iter(text) {
+            if start > last {
+                pieces.push(&text[last..start]);
+            }
+            pieces.push(&text[start..end]);
+            last = end;
+        }
+        if last < text.len() {
+            pieces.push(&text[last..]);
+        }
+        for piece in pieces {
+            s.ids.clear();
+            for c in piece.chars() {
+                self.push_char(u32::from(c), &mut s);
+            }
+            self.merge_symbols(&mut s, out);
+        }
+    }
+
+    /// `Word::merge_all` on the symbols in `s.ids`, one symbol at a time, appending the result to
+    /// `out` (the tests' reference for `merge`).
+    #[cfg(test)]
     fn merge_symbols(&self, s: &mut Scratch, out: &mut Vec<u32>) {
         let n = s.ids.len();
         if n == 0 {
@@ -432,6 +473,60 @@ fn two_byte_tokens(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn tokenizer(dir: &str) -> FastBpe {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../..")
+            .join(dir)
+            .join("tokenizer.json");
+        FastBpe::new(&Tokenizer::from_file(&path).unwrap()).unwrap()
+    }
+
+    /// Strings like FAST's (runs of the zero char, near-zero chars, now and then any char of the
+    /// shortcut range or a non-letter piece) merged by runs and symbol by symbol.
+    #[test]
+    fn merging_runs_equals_merging_symbols() {
+        for dir in ["tests/fixtures/tokenize/fast_tiny", "examples/demo/fast"] {
+            let fast = tokenizer(dir);
+            let mut state = 0x9E37_79B9_7F4A_7C15u64;
+            let mut below = move |n: u64| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                state % n
+            };
+            let zero = 354u32; // chr(0 - min_token) with FAST's min_token -354
+            let (mut scratch, mut ours, mut reference) =
+                (Scratch::default(), Vec::new(), Vec::new());
+            for case in 0..4000 {
+                let len = 1 + below(if case % 10 == 0 { 3000 } else { 200 });
+                let mut text = String::new();
+                while (text.chars().count() as u64) < len {
+                    let cp = match below(10) {
+                        0..=3 => {
+                            let longest = if below(2) == 0 { 6 } else { 200 };
+                            let run = 1 + below(longest);
+                            let c = zero + below(3) as u32 - 1;
+                            text.extend(std::iter::repeat_n(
+                                char::from_u32(c).unwrap(),
+                                run as usize,
+                            ));
+                            continue;
+                        }
+                        4..=7 => zero + below(9) as u32 - 4,
+                        8 => 0xC0 + below(0x250 - 0xC0) as u32,
+                        _ => [0x20, 0x30, 0xD7, 0x41, 0x4E2D, 0x1F600][below(6) as usize],
+                    };
+                    if let Some(c) = char::from_u32(cp) {
+                        text.push(c);
+                    }
+                }
+                fast.encode(&text, &mut scratch, &mut ours);
+                fast.encode_by_symbols(&text, &mut reference);
+                assert_eq!(ours, reference, "{dir}: {text:?}");
+            }
+        }
+    }
 
     #[test]
     fn the_shortcut_range_is_all_letters() {

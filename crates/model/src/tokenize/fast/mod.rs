@@ -27,6 +27,7 @@ mod bpe;
 mod config;
 mod dct;
 mod fit;
+mod runs;
 
 use std::path::Path;
 use std::sync::{Arc, Mutex};
