@@ -112,13 +112,21 @@ pub(super) struct FastBpe {
 #[derive(Default)]
 pub(super) struct Scratch {
     ids: Vec<u32>,
+    runs: RunScratch,
+    /// The symbol-by-symbol merge's lists (tests only).
+    #[cfg(test)]
+    symbols: SymbolScratch,
+}
+
+#[cfg(test)]
+#[derive(Default)]
+struct SymbolScratch {
     prev: Vec<u32>,
     next: Vec<u32>,
     head: Vec<u32>,
     entry_pos: Vec<u32>,
     entry_next: Vec<u32>,
     bucket: Vec<u32>,
-    runs: RunScratch,
 }
 
 impl FastBpe {
@@ -340,74 +348,77 @@ impl FastBpe {
     /// `out` (the tests' reference for `merge`).
     #[cfg(test)]
     fn merge_symbols(&self, s: &mut Scratch, out: &mut Vec<u32>) {
-        let n = s.ids.len();
+        let Scratch {
+            ids, symbols: q, ..
+        } = s;
+        let n = ids.len();
         if n == 0 {
             return;
         }
-        s.prev.clear();
-        s.prev.extend((0..n as u32).map(|i| i.wrapping_sub(1)));
-        s.next.clear();
-        s.next
+        q.prev.clear();
+        q.prev.extend((0..n as u32).map(|i| i.wrapping_sub(1)));
+        q.next.clear();
+        q.next
             .extend((1..=n as u32).map(|i| if i as usize == n { NONE } else { i }));
-        s.head.clear();
-        s.head.resize(self.merges.len(), NONE);
-        s.entry_pos.clear();
-        s.entry_next.clear();
+        q.head.clear();
+        q.head.resize(self.merges.len(), NONE);
+        q.entry_pos.clear();
+        q.entry_next.clear();
         let mut lowest = NONE;
-        let push = |s: &mut Scratch, rank: u32, pos: u32, lowest: &mut u32| {
-            s.entry_pos.push(pos);
-            s.entry_next.push(s.head[rank as usize]);
-            s.head[rank as usize] = (s.entry_pos.len() - 1) as u32;
+        let push = |q: &mut SymbolScratch, rank: u32, pos: u32, lowest: &mut u32| {
+            q.entry_pos.push(pos);
+            q.entry_next.push(q.head[rank as usize]);
+            q.head[rank as usize] = (q.entry_pos.len() - 1) as u32;
             *lowest = (*lowest).min(rank);
         };
         for i in 0..n - 1 {
-            let rank = self.pairs.rank(s.ids[i], s.ids[i + 1]);
+            let rank = self.pairs.rank(ids[i], ids[i + 1]);
             if rank != NONE {
-                push(s, rank, i as u32, &mut lowest);
+                push(q, rank, i as u32, &mut lowest);
             }
         }
         let mut rank = lowest;
         while (rank as usize) < self.merges.len() {
-            if s.head[rank as usize] == NONE {
+            if q.head[rank as usize] == NONE {
                 rank += 1;
                 continue;
             }
             // Positions queued for this rank, leftmost first.
-            s.bucket.clear();
-            let mut e = s.head[rank as usize];
+            q.bucket.clear();
+            let mut e = q.head[rank as usize];
             while e != NONE {
-                s.bucket.push(s.entry_pos[e as usize]);
-                e = s.entry_next[e as usize];
+                q.bucket.push(q.entry_pos[e as usize]);
+                e = q.entry_next[e as usize];
             }
-            s.head[rank as usize] = NONE;
-            s.bucket.sort_unstable();
+            q.head[rank as usize] = NONE;
+            q.bucket.sort_unstable();
             let (left, right, new) = self.merges[rank as usize];
-            for k in 0..s.bucket.len() {
-                let pos = s.bucket[k] as usize;
-                let next = s.next[pos];
+            for k in 0..q.bucket.len() {
+                let pos = q.bucket[k] as usize;
+                let next = q.next[pos];
                 // A merged-away symbol has id NONE, so it never matches `left`.
-                if next == NONE || s.ids[pos] != left || s.ids[next as usize] != right {
+                if next == NONE || ids[pos] != left || ids[next as usize] != right {
                     continue; // expired entry
                 }
                 // Merge pos with next.
-                s.ids[pos] = new;
-                s.ids[next as usize] = NONE;
-                let after = s.next[next as usize];
-                s.next[pos] = after;
+                ids[pos] = new;
+                ids[next as usize] = NONE;
+                let after = q.next[next as usize];
+                q.next[pos] = after;
                 if after != NONE {
-                    s.prev[after as usize] = pos as u32;
+                    q.prev[after as usize] = pos as u32;
                 }
-                let before = s.prev[pos];
+                let before = q.prev[pos];
                 if before != NONE {
-                    let r = self.pairs.rank(s.ids[before as usize], new);
+                    let r = self.pairs.rank(ids[before as usize], new);
                     if r != NONE {
-                        push(s, r, before, &mut lowest);
+                        push(q, r, before, &mut lowest);
                     }
                 }
                 if after != NONE {
-                    let r = self.pairs.rank(new, s.ids[after as usize]);
+                    let r = self.pairs.rank(new, ids[after as usize]);
                     if r != NONE {
-                        push(s, r, pos as u32, &mut lowest);
+                        push(q, r, pos as u32, &mut lowest);
                     }
                 }
             }
@@ -415,8 +426,8 @@ impl FastBpe {
         }
         let mut i = 0u32;
         while i != NONE {
-            out.push(s.ids[i as usize]);
-            i = s.next[i as usize];
+            out.push(ids[i as usize]);
+            i = q.next[i as usize];
         }
     }
 
