@@ -196,6 +196,24 @@ impl Prefetch {
         lines: 0,
         per_step: 0,
     };
+
+    /// The share row block `block` of `row_blocks` takes of the `lines` lines from `start` (the
+    /// next weight block), spread over the `steps` prefetch points of its kernel loop.
+    fn share(
+        start: *const u8,
+        lines: usize,
+        row_blocks: usize,
+        block: usize,
+        steps: usize,
+    ) -> Prefetch {
+        let lines_per_tile = lines.div_ceil(row_blocks.max(1));
+        let first = (block * lines_per_tile).min(lines);
+        Prefetch {
+            start: start.wrapping_add(64 * first),
+            lines: lines_per_tile.min(lines - first),
+            per_step: lines_per_tile.div_ceil(steps.max(1)).clamp(1, 3),
+        }
+    }
 }
 
 /// One 64-byte cache line of f32, so the vector loads of a panel row never straddle two lines.
@@ -585,19 +603,13 @@ fn run_task(p: &Product<'_>, task: &Task) {
             }
             None => (std::ptr::null(), 0),
         };
-        let lines_per_tile = next_lines.div_ceil(row_blocks);
-        let per_step = lines_per_tile.div_ceil((kc / 4).max(1)).clamp(1, 3);
         let (col0, cols) = (panel * NR, NR.min(n - panel * NR));
         for (block, r) in task.rows.clone().step_by(mr).enumerate() {
             let rows = mr.min(task.rows.end - r);
             let a = &lhs[r * kc..][..rows * kc];
             let c = p.out.at(r * n + col0);
-            let first = (block * lines_per_tile).min(next_lines);
-            let prefetch = Prefetch {
-                start: next_start.wrapping_add(64 * first),
-                lines: lines_per_tile.min(next_lines - first),
-                per_step,
-            };
+            // One prefetch point per 4 k in the kernels.
+            let prefetch = Prefetch::share(next_start, next_lines, row_blocks, block, kc / 4);
             if cols == NR {
                 // SAFETY: `p.kernel` was checked available; rows r..r+rows, columns
                 // col0..col0+NR lie inside out [m, n] and belong to this task alone.

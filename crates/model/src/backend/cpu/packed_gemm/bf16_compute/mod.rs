@@ -35,7 +35,7 @@ pub(crate) unsafe fn amx_peak_loop(iters: u64) {
     unsafe { amx::peak_loop(iters) }
 }
 
-use super::{plan, OutPtr, Task, NR, PARALLEL_MIN_MACS};
+use super::{plan, OutPtr, Prefetch, Task, NR, PARALLEL_MIN_MACS};
 use crate::{Error, Result};
 use half::bf16;
 use rayon::prelude::*;
@@ -200,6 +200,7 @@ impl Bf16Kernel {
         c: *mut f32,
         ldc: usize,
         load_c: bool,
+        prefetch: Prefetch,
     ) {
         debug_assert!(b.len() == kc * NR && a.len() >= (rows - 1) * lda + kc);
         match self {
@@ -210,7 +211,17 @@ impl Bf16Kernel {
             },
             #[cfg(target_arch = "x86_64")]
             Bf16Kernel::Avx512Bf16 => unsafe {
-                avx512bf16::tile(rows, kc, a.as_ptr(), lda, b.as_ptr(), c, ldc, load_c)
+                avx512bf16::tile(
+                    rows,
+                    kc,
+                    a.as_ptr(),
+                    lda,
+                    b.as_ptr(),
+                    c,
+                    ldc,
+                    load_c,
+                    prefetch,
+                )
             },
             // SAFETY: `c` is the caller's.
             _ => unsafe { portable::tile(rows, kc, a, lda, b, c, ldc, load_c) },
@@ -228,38 +239,53 @@ fn run_task(p: &Product<'_>, task: &Task) {
         unsafe { amx::configure() };
     }
     let mut edge = [0.0f32; MR_MAX * NR];
-    for k0 in (0..kp).step_by(KC) {
+    let row_blocks = task.rows.len().div_ceil(mr);
+    // The blocks in the order this task reads them (K block outer, panel inner), and each one's
+    // successor, whose lines the row blocks prefetch while this one computes (as the f32 GEMM).
+    let blocks = (0..kp)
+        .step_by(KC)
+        .flat_map(|k0| task.panels.clone().map(move |panel| (k0, panel)));
+    let mut next_blocks = blocks.clone().skip(1);
+    for (k0, panel) in blocks {
         let kc = KC.min(kp - k0);
         let load_c = p.accumulate || k0 > 0;
-        for panel in task.panels.clone() {
-            let b = &panels[panel * kp * NR + k0 * NR..][..kc * NR];
-            let (col0, cols) = (panel * NR, NR.min(n - panel * NR));
-            for r in task.rows.clone().step_by(mr) {
-                let rows = mr.min(task.rows.end - r);
-                // AMX reads a whole tile of x rows (the scratch is padded to 16).
-                let rows_read = if is_amx { MR_MAX } else { rows };
-                let a = &p.lhs[r * kp + k0..(r + rows_read - 1) * kp + k0 + kc];
-                let c = p.out.at(r * n + col0);
-                if cols == NR && (rows == mr || !is_amx) {
-                    // SAFETY: the kernel is available (configured above for AMX); rows
-                    // r..r+rows, columns col0..col0+NR of out belong to this task alone.
-                    unsafe { p.kernel.tile(rows, kc, a, kp, b, c, n, load_c) };
-                } else {
-                    for i in 0..rows {
-                        // SAFETY: row r+i, columns col0..col0+cols of out belong to this task.
-                        let dst = unsafe { std::slice::from_raw_parts(c.add(i * n), cols) };
-                        edge[i * NR..][..cols].copy_from_slice(dst);
-                    }
-                    // SAFETY: `edge` holds MR_MAX rows of NR floats, owned here.
-                    unsafe {
-                        p.kernel
-                            .tile(rows, kc, a, kp, b, edge.as_mut_ptr(), NR, load_c)
-                    };
-                    for i in 0..rows {
-                        // SAFETY: as above.
-                        let dst = unsafe { std::slice::from_raw_parts_mut(c.add(i * n), cols) };
-                        dst.copy_from_slice(&edge[i * NR..][..cols]);
-                    }
+        let b = &panels[panel * kp * NR + k0 * NR..][..kc * NR];
+        let (col0, cols) = (panel * NR, NR.min(n - panel * NR));
+        let (next_start, next_lines) = match next_blocks.next() {
+            Some((k1, panel1)) => {
+                let block = &panels[panel1 * kp * NR + k1 * NR..][..KC.min(kp - k1) * NR];
+                (block.as_ptr().cast::<u8>(), (2 * block.len()).div_ceil(64))
+            }
+            None => (std::ptr::null(), 0),
+        };
+        for (block, r) in task.rows.clone().step_by(mr).enumerate() {
+            let rows = mr.min(task.rows.end - r);
+            // One prefetch point per k pair in the AVX-512-BF16 kernel (AMX and the portable
+            // kernel take none).
+            let prefetch = Prefetch::share(next_start, next_lines, row_blocks, block, kc / 2);
+            // AMX reads a whole tile of x rows (the scratch is padded to 16).
+            let rows_read = if is_amx { MR_MAX } else { rows };
+            let a = &p.lhs[r * kp + k0..(r + rows_read - 1) * kp + k0 + kc];
+            let c = p.out.at(r * n + col0);
+            if cols == NR && (rows == mr || !is_amx) {
+                // SAFETY: the kernel is available (configured above for AMX); rows
+                // r..r+rows, columns col0..col0+NR of out belong to this task alone.
+                unsafe { p.kernel.tile(rows, kc, a, kp, b, c, n, load_c, prefetch) };
+            } else {
+                for i in 0..rows {
+                    // SAFETY: row r+i, columns col0..col0+cols of out belong to this task.
+                    let dst = unsafe { std::slice::from_raw_parts(c.add(i * n), cols) };
+                    edge[i * NR..][..cols].copy_from_slice(dst);
+                }
+                // SAFETY: `edge` holds MR_MAX rows of NR floats, owned here.
+                unsafe {
+                    p.kernel
+                        .tile(rows, kc, a, kp, b, edge.as_mut_ptr(), NR, load_c, prefetch)
+                };
+                for i in 0..rows {
+                    // SAFETY: as above.
+                    let dst = unsafe { std::slice::from_raw_parts_mut(c.add(i * n), cols) };
+                    dst.copy_from_slice(&edge[i * NR..][..cols]);
                 }
             }
         }
