@@ -14,8 +14,9 @@
 //!    not in the vocab are dropped, as BPE without unk does).
 //! 3. Merges in the order of `Word::merge_all`: lowest rank first, then leftmost. Because a merge
 //!    that uses token z always ranks after the merge that made z (checked at load; otherwise this
-//!    path is not used), ranks come out non-decreasing, so a bucket queue per rank, each bucket
-//!    sorted by position, replays the heap's order exactly.
+//!    path is not used), ranks come out non-decreasing, so a bucket queue per rank replays the
+//!    heap's order exactly: over runs of equal symbols (`runs.rs`, the path taken), and symbol by
+//!    symbol with each bucket sorted by position (`merge_symbols`, the tests' reference).
 //!
 //! Decoding maps ids to the bytes the ByteLevel decoder produces and applies `from_utf8_lossy`.
 //! Tests compare both directions with the `tokenizers` pipeline on every test chunk.
@@ -228,6 +229,17 @@ impl FastBpe {
 
     /// Ids of `text` (the FAST code point string).
     pub(super) fn encode(&self, text: &str, scratch: &mut Scratch, out: &mut Vec<u32>) {
+        self.encode_with(text, scratch, out, Self::merge);
+    }
+
+    /// `encode` with `merge` merging each piece's symbols.
+    fn encode_with(
+        &self,
+        text: &str,
+        scratch: &mut Scratch,
+        out: &mut Vec<u32>,
+        merge: impl Fn(&Self, &mut Scratch, &mut Vec<u32>),
+    ) {
         out.clear();
         let owned;
         let text = if self.add_prefix_space && !text.starts_with(' ') {
@@ -239,20 +251,27 @@ impl FastBpe {
         if text.is_empty() {
             return;
         }
+        let mut piece = |piece: &str| {
+            scratch.ids.clear();
+            for c in piece.chars() {
+                self.push_char(u32::from(c), scratch);
+            }
+            merge(self, scratch, out);
+        };
         if text.chars().all(|c| Self::is_shortcut_letter(u32::from(c))) {
-            self.encode_piece(text, scratch, out);
+            piece(text);
             return;
         }
         let mut last = 0;
         for (start, end) in self.regex.find_iter(text) {
             if start > last {
-                self.encode_piece(&text[last..start], scratch, out);
+                piece(&text[last..start]);
             }
-            self.encode_piece(&text[start..end], scratch, out);
+            piece(&text[start..end]);
             last = end;
         }
         if last < text.len() {
-            self.encode_piece(&text[last..], scratch, out);
+            piece(&text[last..]);
         }
     }
 
@@ -299,14 +318,6 @@ impl FastBpe {
         }
     }
 
-    fn encode_piece(&self, piece: &str, s: &mut Scratch, out: &mut Vec<u32>) {
-        s.ids.clear();
-        for c in piece.chars() {
-            self.push_char(u32::from(c), s);
-        }
-        self.merge(s, out);
-    }
-
     /// `Word::merge_all` on the symbols in `s.ids` (by runs, see `runs.rs`), appending the result
     /// to `out`.
     fn merge(&self, s: &mut Scratch, out: &mut Vec<u32>) {
@@ -321,27 +332,7 @@ impl FastBpe {
     /// the run merge is tested against.
     #[cfg(test)]
     pub(super) fn encode_by_symbols(&self, text: &str, out: &mut Vec<u32>) {
-        let mut s = Scratch::default();
-        out.clear();
-        let mut last = 0;
-        let mut pieces = Vec::new();
-        for (start, end) in self.regex.find_iter(text) {
-            if start > last {
-                pieces.push(&text[last..start]);
-            }
-            pieces.push(&text[start..end]);
-            last = end;
-        }
-        if last < text.len() {
-            pieces.push(&text[last..]);
-        }
-        for piece in pieces {
-            s.ids.clear();
-            for c in piece.chars() {
-                self.push_char(u32::from(c), &mut s);
-            }
-            self.merge_symbols(&mut s, out);
-        }
+        self.encode_with(text, &mut Scratch::default(), out, Self::merge_symbols);
     }
 
     /// `Word::merge_all` on the symbols in `s.ids`, one symbol at a time, appending the result to
