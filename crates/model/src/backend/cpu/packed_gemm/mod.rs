@@ -32,6 +32,9 @@ mod avx2;
 mod avx512;
 pub(crate) mod bf16_compute;
 mod scalar;
+mod tiles;
+
+use tiles::{through_edge_tile, Prefetch};
 
 use crate::{DType, Error, Result};
 use half::bf16;
@@ -176,42 +179,6 @@ impl Kernel {
             },
             // SAFETY: `c` is the caller's.
             _ => unsafe { scalar::tile(rows, kc, a, b, c, ldc, load_c) },
-        }
-    }
-}
-
-/// The part of the next weight block one micro-kernel call pulls into L2 while it computes (one
-/// prefetch per 4 k, `per_step` lines at a time): without it the first row block of every panel
-/// waits on DRAM and the others leave the memory bus idle.
-#[derive(Clone, Copy, Debug)]
-struct Prefetch {
-    start: *const u8,
-    lines: usize,
-    per_step: usize,
-}
-
-impl Prefetch {
-    const NONE: Prefetch = Prefetch {
-        start: std::ptr::null(),
-        lines: 0,
-        per_step: 0,
-    };
-
-    /// The share row block `block` of `row_blocks` takes of the `lines` lines from `start` (the
-    /// next weight block), spread over the `steps` prefetch points of its kernel loop.
-    fn share(
-        start: *const u8,
-        lines: usize,
-        row_blocks: usize,
-        block: usize,
-        steps: usize,
-    ) -> Prefetch {
-        let lines_per_tile = lines.div_ceil(row_blocks.max(1));
-        let first = (block * lines_per_tile).min(lines);
-        Prefetch {
-            start: start.wrapping_add(64 * first),
-            lines: lines_per_tile.min(lines - first),
-            per_step: lines_per_tile.div_ceil(steps.max(1)).clamp(1, 3),
         }
     }
 }
@@ -615,21 +582,13 @@ fn run_task(p: &Product<'_>, task: &Task) {
                 // col0..col0+NR lie inside out [m, n] and belong to this task alone.
                 unsafe { p.kernel.tile(rows, kc, a, b, c, n, load_c, prefetch) };
             } else {
-                for i in 0..rows {
-                    // SAFETY: row r+i, columns col0..col0+cols of out belong to this task.
-                    let dst = unsafe { std::slice::from_raw_parts_mut(c.add(i * n), cols) };
-                    edge[i * NR..][..cols].copy_from_slice(dst);
-                }
-                // SAFETY: `edge` holds MR_MAX ≥ rows rows of NR floats, owned here.
+                // SAFETY: rows r..r+rows, columns col0..col0+cols of out belong to this task;
+                // `edge` holds MR_MAX ≥ rows rows of NR floats; the kernel was checked available.
                 unsafe {
-                    p.kernel
-                        .tile(rows, kc, a, b, edge.as_mut_ptr(), NR, load_c, prefetch)
+                    through_edge_tile(c, n, rows, cols, &mut edge, |tile, ldc| {
+                        p.kernel.tile(rows, kc, a, b, tile, ldc, load_c, prefetch)
+                    })
                 };
-                for i in 0..rows {
-                    // SAFETY: as above.
-                    let dst = unsafe { std::slice::from_raw_parts_mut(c.add(i * n), cols) };
-                    dst.copy_from_slice(&edge[i * NR..][..cols]);
-                }
             }
         }
     }

@@ -35,7 +35,7 @@ pub(crate) unsafe fn amx_peak_loop(iters: u64) {
     unsafe { amx::peak_loop(iters) }
 }
 
-use super::{plan, OutPtr, Prefetch, Task, NR, PARALLEL_MIN_MACS};
+use super::{plan, through_edge_tile, OutPtr, Prefetch, Task, NR, PARALLEL_MIN_MACS};
 use crate::{Error, Result};
 use half::bf16;
 use rayon::prelude::*;
@@ -272,21 +272,15 @@ fn run_task(p: &Product<'_>, task: &Task) {
                 // r..r+rows, columns col0..col0+NR of out belong to this task alone.
                 unsafe { p.kernel.tile(rows, kc, a, kp, b, c, n, load_c, prefetch) };
             } else {
-                for i in 0..rows {
-                    // SAFETY: row r+i, columns col0..col0+cols of out belong to this task.
-                    let dst = unsafe { std::slice::from_raw_parts(c.add(i * n), cols) };
-                    edge[i * NR..][..cols].copy_from_slice(dst);
-                }
-                // SAFETY: `edge` holds MR_MAX rows of NR floats, owned here.
+                // SAFETY: rows r..r+rows, columns col0..col0+cols of out belong to this task;
+                // `edge` holds MR_MAX rows of NR floats; the kernel is available (configured
+                // above for AMX).
                 unsafe {
-                    p.kernel
-                        .tile(rows, kc, a, kp, b, edge.as_mut_ptr(), NR, load_c, prefetch)
+                    through_edge_tile(c, n, rows, cols, &mut edge, |tile, ldc| {
+                        p.kernel
+                            .tile(rows, kc, a, kp, b, tile, ldc, load_c, prefetch)
+                    })
                 };
-                for i in 0..rows {
-                    // SAFETY: as above.
-                    let dst = unsafe { std::slice::from_raw_parts_mut(c.add(i * n), cols) };
-                    dst.copy_from_slice(&edge[i * NR..][..cols]);
-                }
             }
         }
     }
