@@ -15,6 +15,7 @@ from __future__ import annotations
 from .state import MAX_STATE_DIM, state_text
 
 SYSTEM_MESSAGE = "You are a helpful physical assistant."
+EVAL_OUTPUT = "<Subtask, Action>"  # the eval branch's output request (training says "<SubTask, Action>")
 IMAGE_TOKEN = "<|image_pad|>"
 VISION_START = "<|vision_start|>"
 VISION_END = "<|vision_end|>"
@@ -47,7 +48,7 @@ def ensure_action_tokens(tokenizer) -> int:
 
 
 def user_text(task: str, state, mode: str = "joint", language_memory: str | None = None,
-              output: str | None = "<Subtask, Action>", max_state_dim: int = MAX_STATE_DIM,
+              output: str | None = EVAL_OUTPUT, max_state_dim: int = MAX_STATE_DIM,
               tokenize_state: bool = True) -> str:
     text = "Task: " + str(task)
     memory = str(language_memory or "").strip()

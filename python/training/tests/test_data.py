@@ -21,6 +21,7 @@ from internvla_training.data import (EmbodimentError, EpisodeDataset, EpisodeErr
                                      SimVqaDataset, TrainingEmbodiment, compute_stats, normalize, unnormalize)
 from internvla_training.data.dataset import FrameRef
 from internvla_training.episodes import grid, write_ros2_episode, write_ros2_messages
+from internvla_training.sim.scene import place_word
 from internvla_training.sim.episodes import (EPISODE_STEPS, LAYOUT, TOPICS, embodiment_toml, episode_seed,
                                              expert_episode, generate_episodes)
 from internvla_training.sim.plumbing import random_weight_bundle
@@ -289,7 +290,7 @@ def test_sim_vqa_answers_match_the_scene():
             assert [c for c, col, _ in blocks if col == column] == [s["answer"]]
         elif q.startswith("where is the "):
             colour = q.removeprefix("where is the ").removesuffix(" block?")
-            assert [f"{row} {col}" for c, col, row in blocks if c == colour] == [s["answer"]]
+            assert [place_word(row, col) for c, col, row in blocks if c == colour] == [s["answer"]]  # "farleft"
         else:
             assert q == "how many blocks are on the table?" and s["answer"] == str(len(blocks))
         kinds[q.split(" ")[0]] += 1
@@ -304,7 +305,7 @@ def test_sim_vqa_block_count_and_question_filter():
         s = vqa[i]
         assert len(s["blocks"]) == 1 and s["task"].startswith("where is the ")
         (colour, column, row), = s["blocks"]
-        assert s["task"] == f"where is the {colour} block?" and s["answer"] == f"{row} {column}"
+        assert s["task"] == f"where is the {colour} block?" and s["answer"] == place_word(row, column)
     with pytest.raises(ValueError, match="no question starts with 'why'"):
         SimVqaDataset(1, ask="why")[0]
 
@@ -361,7 +362,7 @@ def test_demo_samples_label_the_target_place(dataset):
     from internvla_training.train.demo import DemoSamples, place_subtask
     samples = DemoSamples(dataset, early=5, weight=3)
     meta = dataset.episodes[0].metadata["episode"]
-    assert samples[0]["subtask"] == f"{meta['target_row']} {meta['target_column']}"
+    assert samples[0]["subtask"] == f"{meta['target_row']}{meta['target_column']}"  # one word: one token
     assert len(samples) == len(dataset) + 2 * 5 * len(dataset.episodes)
     assert samples[len(dataset)]["frame"] == 0 and samples[len(dataset)]["episode"] == "train_00000"
     assert "subtask" not in DemoSamples(dataset, subtask=False)[0]

@@ -116,6 +116,41 @@ def test_frozen_generator_gets_no_gradient_and_flow_ignores_fast(setup):
     assert float(a) == float(b)
 
 
+def test_inference_prefix_trains_the_expert_on_the_eval_prompt(setup):
+    """`inference_prefix`: a robot row's prompt is the eval prompt (the same ids as
+    `prompt.eval_prompt`) and its expert prefix ends there even when the assistant turn carries the
+    subtask: the flow loss is the same with or without the subtask. The official layout (the
+    default) lets the expert read the subtask up to the first FAST token."""
+    from internvla_ref import prompt
+    policy, fast, data = setup["policy"], setup["fast"], setup["data"][:3]
+    with_sub = Batcher(policy, fast, subtask_prob=1.0, inference_prefix=True).make(data)
+    without = Batcher(policy, fast, subtask_prob=0.0, inference_prefix=True).make(data)
+    official = Batcher(policy, fast, subtask_prob=1.0).make(data)
+    assert torch.equal(official.expert_end, official.fast_start)
+    assert torch.equal(with_sub.expert_end, without.expert_end) and bool((with_sub.expert_end < with_sub.fast_start).all())
+    assert torch.equal(without.expert_end, without.fast_start)
+    user = prompt.user_text("x", None)
+    assert user.endswith("Output: " + prompt.EVAL_OUTPUT)
+    for row in range(3):
+        end = int(with_sub.expert_end[row])
+        text = setup["policy"].processor.tokenizer.decode(with_sub.input_ids[row, :end])
+        assert "Output: " + prompt.EVAL_OUTPUT in text and text.endswith("<think>\n\n</think>\n\n"), text[-80:]
+    g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    with torch.no_grad():
+        flow = {name: float(losses.compute_losses(policy, b, 2, generator=g())["flow"])
+                for name, b in (("with_sub", with_sub), ("without", without), ("official", official))}
+    assert flow["with_sub"] == flow["without"] != flow["official"], flow
+
+
+def test_single_token_words_are_checked(setup, tmp_path):
+    """The trainer's tokenizer check: a word of the corpus stays one token; a split one is named."""
+    corpus = assets.task_corpus(["reach the red block"] + ["farleft", "nearright"] * 50, 0)
+    assets.train_text_tokenizer(corpus, tmp_path / "tok", 400)
+    assets.check_single_tokens(tmp_path / "tok", ("farleft", "nearright"))
+    with pytest.raises(ValueError, match="'zebrafish'"):
+        assets.check_single_tokens(tmp_path / "tok", ("farleft", "zebrafish"))
+
+
 def test_flow_samples_average_more_draws_of_the_same_objective(setup):
     """flow_samples = K: the flow MSE over K noisy copies of each robot row, which share the row's
     prefix: the mean of the per-copy losses (copy k of row r at k·R + r), the same drawn (t, ε)

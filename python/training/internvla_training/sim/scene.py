@@ -52,6 +52,10 @@ class Block:
     def binding(self) -> tuple[str, str]:
         return self.colour, self.column
 
+    @property
+    def place(self) -> str:
+        return place_word(self.row, self.column)
+
 
 @dataclass(frozen=True)
 class Scene:
@@ -73,6 +77,16 @@ class Scene:
 
 def instruction_for(colour: str) -> str:
     return f"reach the {colour} block"
+
+
+def place_word(row: str, column: str) -> str:
+    """A place's name as one word ("farleft"): the subtask label and the "where is" answer. One word
+    is one token of the task tokenizer, so the generation prompt's last position, the one whose K/V
+    the expert reads at inference, has to predict the whole place; with "far left" it predicted
+    only the row and the column was left to the next token, which the expert never sees (of the
+    "far left" bundle's closed-loop misses, 11 of 23 ended at an empty place in the named block's
+    row or column, 2026-12-24)."""
+    return f"{row}{column}"
 
 
 def places() -> list[tuple[str, str]]:
@@ -131,6 +145,6 @@ def vqa_pairs(scene: Scene) -> list[tuple[str, str]]:
         if len(on) == 1:
             pairs.append((f"what colour is the block on the {column}?", on[0].colour))
     for b in scene.blocks:
-        pairs.append((f"where is the {b.colour} block?", f"{b.row} {b.column}"))
+        pairs.append((f"where is the {b.colour} block?", b.place))
     pairs.append(("how many blocks are on the table?", str(len(scene.blocks))))
     return pairs

@@ -116,6 +116,19 @@ def train_text_tokenizer(corpus: list[str], out_dir: Path, vocab: int) -> None:
     shutil.copyfile(TEMPLATE, out_dir / "chat_template.jinja")
 
 
+def check_single_tokens(tokenizer_dir: Path, words: tuple[str, ...] | list[str]) -> None:
+    """Raises ValueError naming each word of `words` that the tokenizer in `tokenizer_dir` splits into
+    more than one token. Checked as a bare word, the form the answers take: an assistant turn starts
+    after the chat template's "\n\n", which the split regex keeps apart."""
+    from tokenizers import Tokenizer
+    tok = Tokenizer.from_file(str(tokenizer_dir / "tokenizer.json"))
+    split = {w: tok.encode(w, add_special_tokens=False).tokens for w in words
+             if len(tok.encode(w, add_special_tokens=False).ids) != 1}
+    if split:
+        raise ValueError("the task tokenizer splits words that must be one token: "
+                         + "; ".join(f"{w!r} → {t}" for w, t in split.items()))
+
+
 def task_corpus(texts: list[str], seed: int) -> list[str]:
     """The tokenizer's training text: the task/subtask/VQA strings, prompt scaffolding and state bins."""
     rng = random.Random(seed)

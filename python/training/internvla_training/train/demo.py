@@ -32,6 +32,7 @@ import torch
 
 from .. import a15
 
+from ..sim.scene import COLUMNS, ROWS, place_word
 from .trainer import Trainer, TrainSettings
 
 DEMO_HELDOUT_EPISODES = 2
@@ -57,12 +58,12 @@ def demo_embodiment(toml_text: str, delta: bool = True) -> a15.Embodiment:
 
 
 def place_subtask(metadata: dict) -> str | None:
-    """The subtask label of a simulator episode: the named block's place, "{row} {column}" ("far
-    left"), from the episode's MCAP metadata record (sim/episodes.py writes target_row and
-    target_column). None for an episode without them (no subtask label then)."""
+    """The subtask label of a simulator episode: the named block's place as one word
+    (`sim.scene.place_word`: "farleft"), from the episode's MCAP metadata record (sim/episodes.py
+    writes target_row and target_column). None for an episode without them (no subtask label then)."""
     record = metadata.get("episode", {})
     row, column = record.get("target_row"), record.get("target_column")
-    return f"{row} {column}" if row and column else None
+    return place_word(row, column) if row and column else None
 
 
 class DemoSamples:
@@ -165,12 +166,16 @@ def parse(argv):
                    help="layer pattern of the VLM and the expert, L = Gated DeltaNet, F = gated full attention "
                         "(default: the ModelSize default)")
     p.add_argument("--subtask", action=argparse.BooleanOptionalAction, default=True,
-                   help="label each sample with its target's place (\"far left\") as the subtask text "
+                   help="label each sample with its target's place (\"farleft\") as the subtask text "
                         "(default; --no-subtask: FAST tokens only)")
     p.add_argument("--subtask-prob", type=float, default=0.0,
                    help="share of stage 2's robot samples whose assistant turn carries the subtask (default 0: "
                         "the expert reads the prefix without it, as at inference; at 0.5 closed-loop success "
                         "fell from 34 %% to 18 %%, 2026-12-24)")
+    p.add_argument("--inference-prefix", action="store_true",
+                   help="robot samples get the prompt of inference (Output: <Subtask, Action>) and the expert's "
+                        "training prefix ends at the generation prompt, so stage 2 can label the subtask on every "
+                        "sample without the expert reading it; default: the official training layout")
     p.add_argument("--stage1-subtask-prob", type=float, default=1.0,
                    help="the same in stage 1 (CE only, the expert is not trained there)")
     p.add_argument("--vqa-per-batch", type=int, default=2, help="VQA samples in each batch of stages 1 and 2")
@@ -238,6 +243,8 @@ def main(argv=None) -> int:
     s.stage1_subtask_prob = args.stage1_subtask_prob
     s.vqa_per_batch = args.vqa_per_batch
     s.freeze_vision = args.freeze_vision
+    s.inference_prefix = args.inference_prefix
+    s.single_token_words = tuple(place_word(r, c) for r in ROWS for c in COLUMNS)
     weighted = DemoSamples(dataset, args.early_frames, args.early_weight, subtask=args.subtask,
                            first_frames=args.first_frames)
     trainer = Trainer(weighted, demo_embodiment(toml_text, delta=args.delta_actions), work, s, vqa=vqa,
@@ -263,7 +270,7 @@ def main(argv=None) -> int:
               "flow_real_dims_only": args.flow_real_dims,
               "flow_samples": args.flow_samples, "subtask": args.subtask,
               "subtask_prob": args.subtask_prob,
-              "stage1_subtask_prob": args.stage1_subtask_prob, "vqa_per_batch": args.vqa_per_batch, "layers": [str(x) for x in s.size.layer_types],
+              "stage1_subtask_prob": args.stage1_subtask_prob, "inference_prefix": args.inference_prefix, "vqa_per_batch": args.vqa_per_batch, "layers": [str(x) for x in s.size.layer_types],
               "size": dataclasses.asdict(s.size), "bf16": args.bf16, "delta_actions": args.delta_actions, "freeze_vision": args.freeze_vision, "n_action_steps": args.n_action_steps,
               "skipped": dict(trainer.skips.counts),
               "seconds": {"episodes": round(t_episodes, 1), **{k: round(v, 1) for k, v in times.items()},

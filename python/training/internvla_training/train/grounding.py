@@ -1,6 +1,7 @@
 """The grounding check: does a freshly built demo VLM learn to read the named block's place from
-its images? Stage-1 CE only, every sample labelled with its place ("far left") as the subtask text;
-every `--every` steps it prints the first subtask token's accuracy ("near" or "far": chance 50 %)
+its images? Stage-1 CE only, every sample labelled with its place (one word, "farleft") as the subtask
+text; every `--every` steps it prints the first subtask token's accuracy (the whole place: chance 1/6;
+bundles made before the one-word places answered "far left", whose first token is the row, chance 50 %)
 on training frames and on frames of episodes never trained on. Minutes on one thread, so it is the
 quick check between recipe changes (examples/demo/README.md has the runs).
 
@@ -90,7 +91,7 @@ def parse(argv):
     p.add_argument("--size", action="append", default=[], metavar="FIELD=VALUE", help="ModelSize override")
     p.add_argument("--vqa-scenes", type=int, default=0,
                    help="train on this many freshly rendered VQA scenes (\"where is the red block?\" → "
-                        "\"far left\") instead of the episodes' robot samples")
+                        "\"farleft\") instead of the episodes' robot samples")
     p.add_argument("--freeze-vision", action="store_true", help="keep the vision tower (patch embed to merger) at its init")
     p.add_argument("--first-token-only", action="store_true", help="label only the answer's first token")
     p.add_argument("--copy-control", action="store_true", help="append the answer's first word to the instruction")

@@ -63,7 +63,8 @@ def prefix_forward(policy, batch: Batch):
                     past_key_values=cache, use_cache=True)
     logits = vlm.lm_head(out.last_hidden_state)
     # §3.4 training rule: the anchor is the position of the token just before the first FAST token
-    anchor_index = (batch.fast_start - 1).clamp(min=0)
+    # (or before the end of the expert's prefix when the subtask is hidden from it: `Batch.expert_end`)
+    anchor_index = (batch.expert_end - 1).clamp(min=0)
     anchor = torch.gather(batch.positions, 2, anchor_index.view(1, -1, 1).expand(3, -1, 1))[..., 0]
     prefix = policy.prefix_from_cache(cache, anchor, batch.input_ids.shape[1], None)
     return logits, prefix
@@ -98,8 +99,8 @@ def compute_losses(policy, batch: Batch, stage: int, video_gen: VideoGenerator |
         noise = torch.randn(a.shape, generator=generator, dtype=a.dtype)
         x_t = t.view(-1, 1, 1) * noise + (1 - t.view(-1, 1, 1)) * a
         cols = torch.arange(batch.input_ids.shape[1])[None, :]
-        start = batch.fast_start[rows][:, None]
-        blocked = (cols >= start) | (batch.attention_mask[rows] == 0)  # FAST span to the end, and padding
+        start = batch.expert_end[rows][:, None]
+        blocked = (cols >= start) | (batch.attention_mask[rows] == 0)  # FAST span (or the whole turn) to the end, and padding
         velocity, expert_out = policy.suffix_forward(sub, x_t, t, prefix_blocked=blocked)
         # The foresight outputs do not see the action tokens (block-causal mask): the first copy's serve
         # the video loss for every draw.

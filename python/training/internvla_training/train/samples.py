@@ -88,6 +88,10 @@ class Batch:
     image_grid_thw: torch.Tensor
     positions: torch.Tensor  # [3, B, P] mRoPE positions (get_rope_index)
     fast_start: torch.Tensor  # [B] first FAST token, -1 for VQA rows
+    # [B] the first prefix column the expert may not see (its positions are anchored at the column
+    # before): fast_start (the official rule: a subtask in the assistant turn is in the expert's
+    # prefix), or, with `Batcher.inference_prefix`, the generation prompt's end; -1 for VQA rows
+    expert_end: torch.Tensor
     actions: torch.Tensor  # [B, 50, max_action_dim] normalised, reordered, zero-padded (zeros for VQA)
     robot: torch.Tensor  # [B] bool: rows with an action target
     video: torch.Tensor | None  # [B, 5, 3, H, W] float in [0, 1] of the robot rows with a clip, or None
@@ -99,10 +103,16 @@ class Batch:
 class Batcher:
     """Builds `Batch`es with the policy's processor, FAST tokenizer, embodiment and stats."""
 
-    def __init__(self, policy, fast, subtask_prob: float = 0.5, seed: int = 0):
+    def __init__(self, policy, fast, subtask_prob: float = 0.5, seed: int = 0, inference_prefix: bool = False):
+        """`inference_prefix`: robot samples get the prompt of inference (the eval output request
+        `prompt.EVAL_OUTPUT`, whatever the assistant turn holds) and the expert reads exactly that
+        prompt (`Batch.expert_end` at the generation prompt's end), so a subtask in the assistant
+        turn is CE-labelled but hidden from the expert. Off: the official training layout ("<SubTask,
+        Action>" or "<Action>", the expert's prefix up to the first FAST token)."""
         self.policy = policy
         self.fast = fast
         self.subtask_prob = subtask_prob
+        self.inference_prefix = inference_prefix
         self.rng = np.random.default_rng(seed)
         self.processor = policy.processor
         self.tokenizer = policy.processor.tokenizer
@@ -152,7 +162,7 @@ class Batcher:
         action_text = "".join(prompt.action_token(k) for k in fast_ids)
         subtask = sample.get("subtask")
         use_sub = bool(subtask) and self._draw(generator) < self.subtask_prob
-        output = "<SubTask, Action>" if use_sub else "<Action>"
+        output = prompt.EVAL_OUTPUT if self.inference_prefix else "<SubTask, Action>" if use_sub else "<Action>"
         assistant = f"{subtask}; {action_text}" if use_sub else action_text
         user = prompt.user_text(sample["task"], normalized, emb.control_mode, output=output, max_state_dim=max_dim)
         full = prompt.render(self.tokenizer, template, prompt.messages(n_views, user, assistant), False)
@@ -204,6 +214,7 @@ class Batcher:
         labels = ids.clone()
         labels[attn == 0] = IGNORE
         fast_start = torch.full((len(samples),), -1, dtype=torch.int64)
+        expert_end = torch.full((len(samples),), -1, dtype=torch.int64)
         grid_i = 0
         for b, s in enumerate(samples):
             per_view = [int(grid[grid_i + k].prod()) // merge ** 2 for k in range(n_views[b])]
@@ -216,6 +227,7 @@ class Batcher:
                 if first < 0:
                     raise BadSample(f"{where(s)}: no FAST token survived tokenization")
                 fast_start[b] = first
+                expert_end[b] = head_len if self.inference_prefix else first
                 # label mode FAST labels from the first FAST token, BOTH from the assistant text
                 cut = first if texts[b][len(heads[b]):].startswith("<robot_action_") else head_len
             else:
@@ -238,7 +250,7 @@ class Batcher:
         task_ids = [self.tokenizer(str(s.get("task", s.get("question", ""))), add_special_tokens=False)["input_ids"]
                     for s in samples]
         video_keys = [(s.get("episode"), s.get("frame")) for s, keep in zip(samples, video_rows) if keep]
-        return Batch(ids, attn, labels, mm, enc["pixel_values"], grid, positions, fast_start,
+        return Batch(ids, attn, labels, mm, enc["pixel_values"], grid, positions, fast_start, expert_end,
                      act, robot, video, video_rows, task_ids, video_keys)
 
 

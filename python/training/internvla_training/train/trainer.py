@@ -60,6 +60,16 @@ class TrainSettings:
     # block's row at 73 % of its training scenes after 250 steps, then at chance for good), while
     # the frozen init tower's tokens carry it (a linear probe reads the row at 98.8 %).
     freeze_vision: bool = False
+    # Words the task tokenizer must keep as one token each (the demo's place names: the generation
+    # prompt's last position then predicts a whole place). They join the tokenizer's corpus, and
+    # `prepare` fails before any training step if one of them still takes several tokens.
+    single_token_words: tuple[str, ...] = ()
+    # Train on the prompt of inference (`Batcher.inference_prefix`): robot prompts request the eval
+    # output "<Subtask, Action>" and the expert's prefix ends at the generation prompt, so stage 2
+    # can keep the subtask CE on every sample (the VLM's last position keeps predicting the place)
+    # without the expert learning to read an answer text it never has at inference (spec §5's
+    # asymmetry). Off: the official training layout.
+    inference_prefix: bool = False
 
 
 def evenly(n_total: int, n: int) -> list[int]:
@@ -128,7 +138,9 @@ class Trainer:
         texts = sorted({x["task"] for x in picked} | {x.get("subtask") or "" for x in picked}
                        | {q.get("question", q.get("task", "")) for q in questions}
                        | {q.get("answer", "") for q in questions})
-        assets.train_text_tokenizer(assets.task_corpus(texts, s.seed), self.work / "tokenizer", s.size.vocab)
+        corpus = assets.task_corpus(texts + list(s.single_token_words) * 50, s.seed)
+        assets.train_text_tokenizer(corpus, self.work / "tokenizer", s.size.vocab)
+        assets.check_single_tokens(self.work / "tokenizer", s.single_token_words)
         self.video = load_generator(s.wan_dir) if s.wan_dir else tiny_generator(s.seed)
         self.policy = assets.build_policy(s.size, self.work / "tokenizer", self.work / "vlm", emb, stats,
                                           self.video.dim, s.seed)
@@ -138,7 +150,7 @@ class Trainer:
         lengths = [len(self.fast.encode(c)) for c in chunks[:200]]
         self.log(f"data: {len(self.dataset)} samples, stats/FAST from {len(picked)}; FAST ids per chunk "
                  f"mean {np.mean(lengths):.1f} max {max(lengths)}; {self.skips.report()}")
-        self.batcher = Batcher(self.policy, self.fast, s.subtask_prob, s.seed)
+        self.batcher = Batcher(self.policy, self.fast, s.subtask_prob, s.seed, s.inference_prefix)
         if s.stage2.bf16 or s.stage1.bf16:
             self.log("bf16 autocast on")
 
