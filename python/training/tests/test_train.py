@@ -142,6 +142,31 @@ def test_inference_prefix_trains_the_expert_on_the_eval_prompt(setup):
     assert flow["with_sub"] == flow["without"] != flow["official"], flow
 
 
+def test_place_label_samples_label_the_subtask_of_a_robot_prompt(setup):
+    """A robot sample without actions (data.SimPlaceDataset's kind) is the robot prompt with its
+    subtask labelled alone: no FAST span, no flow target; with `inference_prefix` its prompt is
+    the eval prompt, as for the robot rows."""
+    from internvla_ref import prompt
+    from internvla_training.data import Interleaved, SimPlaceDataset, SimVqaDataset
+    places = SimPlaceDataset(10, seed=2, blocks=(2, 3))
+    s = places[3]
+    assert "actions" not in s and s["task"].startswith("reach the ") and s["state"].shape == (2,)
+    colour = s["task"].removeprefix("reach the ").removesuffix(" block")
+    assert [f"{r}{c}" for k, c, r in s["blocks"] if k == colour] == [s["subtask"]]
+    both = Interleaved(SimVqaDataset(10, seed=1), places)
+    assert len(both) == 20 and "answer" in both[0] and both[7]["subtask"] == places[3]["subtask"]
+    policy, fast, data = setup["policy"], setup["fast"], setup["data"]
+    sample = dict(data[0])
+    del sample["actions"]
+    for inference_prefix, output in ((False, "<SubTask>"), (True, prompt.EVAL_OUTPUT)):
+        b = Batcher(policy, fast, subtask_prob=1.0, inference_prefix=inference_prefix).make([sample, data[1]])
+        assert not bool(b.robot[0]) and bool(b.robot[1]) and int(b.fast_start[0]) == -1 == int(b.expert_end[0])
+        tok = policy.processor.tokenizer
+        labelled = tok.decode(b.labels[0][b.labels[0] != -100])
+        assert labelled.startswith(sample["subtask"]) and "<robot_action_" not in labelled, labelled
+        assert f"Output: {output}" in tok.decode(b.input_ids[0])
+
+
 def test_single_token_words_are_checked(setup, tmp_path):
     """The trainer's tokenizer check: a word of the corpus stays one token; a split one is named."""
     corpus = assets.task_corpus(["reach the red block"] + ["farleft", "nearright"] * 50, 0)
@@ -336,6 +361,27 @@ def test_lazy_vqa_set_is_not_cached_and_frozen_vision_stays_put(setup, tmp_path)
     assert all(k[0] is not None for k in trainer.batcher.pixel_cache)  # no VQA scene cached
     assert all(torch.equal(v, net.vlm.model.visual.state_dict()[k]) for k, v in vision.items())
     assert any(not torch.equal(v, net.vlm.model.language_model.state_dict()[k]) for k, v in lm.items())
+
+
+def test_freeze_vlm_stage2_trains_only_the_expert_side(setup, tmp_path):
+    """`freeze_vlm_stage2`: stage 2 leaves every VLM weight (language model, tower, lm_head) as stage
+    1 left it and moves the expert; stage 1 still trains the VLM."""
+    s = TrainSettings(size=SIZE, stats_samples=4, freeze_vlm_stage2=True, inference_prefix=True,
+                      subtask_prob=1.0)
+    for sched in (s.stage0, s.stage1, s.stage2):
+        sched.steps, sched.batch_size, sched.warmup = 2, 2, 1
+    trainer = Trainer(setup["data"], setup["emb"], tmp_path / "work", s, log=lambda *_: None)
+    trainer.prepare()
+    net = trainer.policy.net
+    start = {k: v.clone() for k, v in net.state_dict().items()}
+    trainer.policy_stage(1)
+    after1 = {k: v.clone() for k, v in net.state_dict().items()}
+    trainer.policy_stage(2)
+    after2 = net.state_dict()
+    vlm = {k for k in start if k.startswith("model.qwen3_5_with_expert.qwen3_5.")}
+    assert vlm and any(not torch.equal(start[k], after1[k]) for k in vlm), "stage 1 trains the VLM"
+    assert all(torch.equal(after1[k], after2[k]) for k in vlm), "stage 2 leaves the VLM as it was"
+    assert any(not torch.equal(after1[k], after2[k]) for k in start if "action_expert" in k)
 
 
 def test_grounding_stage_trains_the_vlm_on_vqa_alone(setup, tmp_path):

@@ -15,10 +15,10 @@ from .embodiment import EmbodimentError, TrainingEmbodiment
 from .mcap_episode import AlignedEpisode, EpisodeError, read_episode
 from .sampling import GroupedSampler, RobotVqaMix
 from .stats import compute_stats, feature_stats, normalize, unnormalize, write_stats
-from .vqa import SimVqaDataset
+from .vqa import Interleaved, SimPlaceDataset, SimVqaDataset
 
 __all__ = [
     "AlignedEpisode", "EmbodimentError", "EpisodeDataset", "EpisodeError", "GroupedSampler", "HORIZON",
-    "RobotVqaMix", "SimVqaDataset", "TrainingEmbodiment", "VIDEO_OFFSETS", "compute_stats", "feature_stats",
+    "Interleaved", "RobotVqaMix", "SimPlaceDataset", "SimVqaDataset", "TrainingEmbodiment", "VIDEO_OFFSETS", "compute_stats", "feature_stats",
     "normalize", "read_episode", "unnormalize", "write_stats",
 ]

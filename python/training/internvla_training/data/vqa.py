@@ -40,3 +40,45 @@ class SimVqaDataset:
         blocks = [(b.colour, b.column, b.row) for b in self._sim.scene.blocks]
         return {"images": obs.images, "state": obs.state.astype(np.float32), "task": question, "answer": answer,
                 "mode": "vqa", "episode": f"vqa_{i}" if self.cacheable else None, "frame": 0, "blocks": blocks}
+
+
+class SimPlaceDataset:
+    """`size` robot-prompt samples labelled with their target's place only: each a fresh seeded scene
+    at a random start pose, the robot instruction ("reach the red block") and the state, with the
+    place word (`sim.scene.place_word`) as the subtask and no actions. They train the robot prompt's
+    answer on many more scenes than the episodes hold (160 episodes invite memorising the place by
+    the start pose), without the expert. `split="train"`: a held-out binding is never the target.
+    Samples: {"images", "state", "task", "subtask", "episode": None, "frame": 0, "blocks"}."""
+
+    def __init__(self, size: int, seed: int = 0, split: str = "train", blocks: tuple[int, int] = BLOCKS):
+        self.size, self.seed, self.split, self.blocks = int(size), int(seed), split, blocks
+        self._sim = PlanarArmSim()
+
+    def __len__(self) -> int:
+        return self.size
+
+    def __getitem__(self, i: int) -> dict:
+        if not 0 <= i < self.size:
+            raise IndexError(i)
+        rng = np.random.default_rng([self.seed, i])
+        obs = self._sim.reset(int(rng.integers(2**31)), split=self.split, blocks=self.blocks)
+        scene = self._sim.scene
+        return {"images": obs.images, "state": obs.state.astype(np.float32), "task": scene.instruction,
+                "subtask": scene.target_block.place, "episode": None, "frame": 0,
+                "blocks": [(b.colour, b.column, b.row) for b in scene.blocks]}
+
+
+class Interleaved:
+    """Two sample sets as one: index i takes `first[i // 2]` for even i, `second[i // 2]` for odd i
+    (each wrapped to its length), so a uniform draw takes each half the time."""
+
+    def __init__(self, first, second):
+        self.first, self.second = first, second
+
+    def __len__(self) -> int:
+        return 2 * min(len(self.first), len(self.second))
+
+    def __getitem__(self, i: int) -> dict:
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        return (self.second if i % 2 else self.first)[i // 2]

@@ -3,7 +3,8 @@
     python -m internvla_training demo --out DIR [--seed 0] [--train-episodes N] [--work DIR]
         [--stage0-steps N] [--grounding-steps N] [--stage1-steps N] [--stage2-steps N] [--batch B]
         [--lr LR] [--stage2-lr LR] [--grounding-lr LR] [--vqa N] [--vqa-per-batch K] [--threads 1]
-        [--no-freeze-vision] [--subtask-prob P] [--n-action-steps N] [--layers LFLF] [--size F=V] …
+        [--no-freeze-vision] [--subtask-prob P] [--n-action-steps N] [--layers LFLFLF] [--size F=V]
+        [--no-inference-prefix] [--no-freeze-vlm-stage2] …
 
 Steps: expert episodes of the planar-arm task (internvla_training.sim: `--train-episodes` training
 episodes and 2 held-out-binding demo episodes, ROS 2 MCAP) → the MCAP dataset (the runtime's `[mcap]`
@@ -15,7 +16,9 @@ embodiment.toml with the `[mcap]` map, fast/ (the FAST tokenizer of the labels),
 episodes/ (the 2 held-out demo episodes), training/ (losses.csv, losses.png, report.json).
 Single-threaded by default: on a shared 2-core machine one thread was several times faster per step
 than two. The defaults are the recipe measured in examples/demo/README.md (learning rates ≤ 5e-4: at
-2e-3 the tiny VLM sat on a constant answer; the vision tower frozen at its seeded init).
+2e-3 the tiny VLM sat on a constant answer; the vision tower frozen at its seeded init; six layers
+L F L F L F; places named by one word; robot prompts as at inference, the place labelled on each;
+the VLM frozen in stage 2).
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from .trainer import Trainer, TrainSettings
 DEMO_HELDOUT_EPISODES = 2
 SINGLE_BLOCK_SEED_OFFSET = 1_000_003
 GROUNDING_SEED_OFFSET = 2_000_003
+PLACE_SEED_OFFSET = 3_000_017
 
 
 def demo_embodiment(toml_text: str, delta: bool = True) -> a15.Embodiment:
@@ -162,22 +166,30 @@ def parse(argv):
                         "slots, as the official loss)")
     p.add_argument("--flow-samples", type=int, default=4,
                    help="(t, noise) draws per robot sample in the flow loss (1: the official single draw)")
-    p.add_argument("--layers", default=None,
+    p.add_argument("--layers", default="LFLFLF",
                    help="layer pattern of the VLM and the expert, L = Gated DeltaNet, F = gated full attention "
-                        "(default: the ModelSize default)")
+                        "(default LFLFLF: the expert reads the K/V at each full-attention layer's input, so "
+                        "with LFLF what the last layer works out never reached it)")
     p.add_argument("--subtask", action=argparse.BooleanOptionalAction, default=True,
                    help="label each sample with its target's place (\"farleft\") as the subtask text "
                         "(default; --no-subtask: FAST tokens only)")
-    p.add_argument("--subtask-prob", type=float, default=0.0,
-                   help="share of stage 2's robot samples whose assistant turn carries the subtask (default 0: "
-                        "the expert reads the prefix without it, as at inference; at 0.5 closed-loop success "
-                        "fell from 34 %% to 18 %%, 2026-12-24)")
-    p.add_argument("--inference-prefix", action="store_true",
+    p.add_argument("--subtask-prob", type=float, default=1.0,
+                   help="share of stage 2's robot samples whose assistant turn carries the subtask (default 1; "
+                        "with --no-inference-prefix the expert then reads it, which it never has at inference: "
+                        "there 0.5 took closed-loop success from 34 %% to 18 %%, 2026-12-24)")
+    p.add_argument("--inference-prefix", action=argparse.BooleanOptionalAction, default=True,
                    help="robot samples get the prompt of inference (Output: <Subtask, Action>) and the expert's "
-                        "training prefix ends at the generation prompt, so stage 2 can label the subtask on every "
-                        "sample without the expert reading it; default: the official training layout")
+                        "training prefix ends at the generation prompt, so the subtask can be labelled on every "
+                        "sample without the expert reading it (default); --no-inference-prefix: the official "
+                        "training layout")
+    p.add_argument("--freeze-vlm-stage2", action=argparse.BooleanOptionalAction, default=True,
+                   help="stage 2 trains the expert, its heads and the foresight path only; the VLM keeps its "
+                        "stage-1 grounding (default)")
     p.add_argument("--stage1-subtask-prob", type=float, default=1.0,
                    help="the same in stage 1 (CE only, the expert is not trained there)")
+    p.add_argument("--place-label-scenes", action="store_true",
+                   help="half of each batch's VQA slots in stages 1 and 2 go to fresh robot-prompt scenes "
+                        "labelled with their place alone (data.SimPlaceDataset: no actions)")
     p.add_argument("--vqa-per-batch", type=int, default=2, help="VQA samples in each batch of stages 1 and 2")
     p.add_argument("--size", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a ModelSize width or depth (hidden, intermediate, heads, head_dim, vision_hidden, "
@@ -223,14 +235,16 @@ def main(argv=None) -> int:
     # to find the named block in new scenes, not remember the training episodes' few hundred.
     vqa = SimVqaDataset(args.vqa, seed=args.seed, cacheable=False,
                         blocks=tuple(args.vqa_blocks) if args.vqa_blocks else BLOCKS)
+    if args.place_label_scenes:
+        from ..data import Interleaved, SimPlaceDataset
+        vqa = Interleaved(vqa, SimPlaceDataset(args.vqa, seed=args.seed + PLACE_SEED_OFFSET, blocks=vqa.blocks))
     # The grounding stage's scenes: a seed stream of their own, one to three blocks (a lone block
     # is the easy case: its place is read without matching a colour).
     grounding = SimVqaDataset(10**6, seed=args.seed + GROUNDING_SEED_OFFSET, blocks=(1, 3), ask="where is",
                               cacheable=False)
     s = TrainSettings(seed=args.seed)
     s.grounding.steps, s.grounding.lr, s.grounding.batch_size = args.grounding_steps, args.grounding_lr, args.batch
-    if args.layers:
-        s.size.layer_types = layer_pattern(args.layers)
+    s.size.layer_types = layer_pattern(args.layers)
     for item in args.size:
         set_size(s.size, item)
     for sched, steps in ((s.stage0, args.stage0_steps), (s.stage1, args.stage1_steps), (s.stage2, args.stage2_steps)):
@@ -244,6 +258,7 @@ def main(argv=None) -> int:
     s.vqa_per_batch = args.vqa_per_batch
     s.freeze_vision = args.freeze_vision
     s.inference_prefix = args.inference_prefix
+    s.freeze_vlm_stage2 = args.freeze_vlm_stage2
     s.single_token_words = tuple(place_word(r, c) for r in ROWS for c in COLUMNS)
     weighted = DemoSamples(dataset, args.early_frames, args.early_weight, subtask=args.subtask,
                            first_frames=args.first_frames)
@@ -266,11 +281,13 @@ def main(argv=None) -> int:
               "steps": {"stage0": args.stage0_steps, "grounding": args.grounding_steps, "stage1": args.stage1_steps,
                         "stage2": args.stage2_steps},
               "grounding_lr": args.grounding_lr,
-              "lr": args.lr, "stage2_lr": s.stage2.lr, "vqa_blocks": list(vqa.blocks), "first_frames": args.first_frames, "early_frames": args.early_frames, "early_weight": args.early_weight,
+              "lr": args.lr, "stage2_lr": s.stage2.lr, "vqa_blocks": list(vqa.first.blocks if args.place_label_scenes else vqa.blocks),
+              "place_label_scenes": args.place_label_scenes, "first_frames": args.first_frames, "early_frames": args.early_frames, "early_weight": args.early_weight,
               "flow_real_dims_only": args.flow_real_dims,
               "flow_samples": args.flow_samples, "subtask": args.subtask,
               "subtask_prob": args.subtask_prob,
-              "stage1_subtask_prob": args.stage1_subtask_prob, "inference_prefix": args.inference_prefix, "vqa_per_batch": args.vqa_per_batch, "layers": [str(x) for x in s.size.layer_types],
+              "stage1_subtask_prob": args.stage1_subtask_prob, "inference_prefix": args.inference_prefix,
+              "freeze_vlm_stage2": args.freeze_vlm_stage2, "vqa_per_batch": args.vqa_per_batch, "layers": [str(x) for x in s.size.layer_types],
               "size": dataclasses.asdict(s.size), "bf16": args.bf16, "delta_actions": args.delta_actions, "freeze_vision": args.freeze_vision, "n_action_steps": args.n_action_steps,
               "skipped": dict(trainer.skips.counts),
               "seconds": {"episodes": round(t_episodes, 1), **{k: round(v, 1) for k, v in times.items()},

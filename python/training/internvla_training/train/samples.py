@@ -4,7 +4,8 @@
 A robot sample is `{"images": {camera: uint8 [H, W, 3]}, "state": f32 [S], "actions": f32 [50, A],
 "task": str}` plus optionally `"subtask": str`, `"video": uint8 [5, H, W, 3]` (the primary camera at
 the chunk offsets of §7) and `"episode"`, `"frame"` (named in errors). A VQA sample is
-`{"images": …, "question": str, "answer": str}`.
+`{"images": …, "question": str, "answer": str}`. A place-label sample is a robot sample without
+`"actions"`: the robot prompt with only its subtask labelled (no FAST tokens, no expert).
 
 Robot samples are rendered with the assistant turn `{subtask}; {FAST tokens}` (or the FAST tokens
 alone) and labelled from the first assistant token (label mode BOTH) or the first FAST token (FAST);
@@ -154,6 +155,12 @@ class Batcher:
         max_dim = cfg["max_state_dim"]
         normalized = np.zeros(max_dim, dtype=np.float32)
         normalized[: emb.state_dim] = normalize(state, self.policy.state_stats, emb.normalization)
+        if "actions" not in sample:  # a robot prompt labelled with its subtask alone (LABEL_TEXT)
+            output = prompt.EVAL_OUTPUT if self.inference_prefix else "<SubTask>"
+            user = prompt.user_text(sample["task"], normalized, emb.control_mode, output=output, max_state_dim=max_dim)
+            full = prompt.render(self.tokenizer, template, prompt.messages(n_views, user, sample["subtask"]), False)
+            head = prompt.render(self.tokenizer, template, prompt.messages(n_views, user), True)
+            return full, head, None
         actions = self.normalized_actions(sample)
         fast_ids = self.fast.encode(actions.astype(np.float64))
         bad = [k for k in fast_ids if not 0 <= k < prompt.NUM_ACTION_TOKENS]

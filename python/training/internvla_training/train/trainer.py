@@ -70,6 +70,11 @@ class TrainSettings:
     # without the expert learning to read an answer text it never has at inference (spec §5's
     # asymmetry). Off: the official training layout.
     inference_prefix: bool = False
+    # Stage 2 trains only what the VLM does not hold (the expert, its heads, the foresight path):
+    # the VLM keeps the grounding of the grounding stage and stage 1, which stage 2's flow and
+    # video losses eroded otherwise (demo, 2026-12-24: "where is" accuracy on 2-3-block scenes
+    # 72 % after stage 1, 45 % after a stage 2 that trained the VLM too, closed loop 30.5 → 38 %).
+    freeze_vlm_stage2: bool = False
 
 
 def evenly(n_total: int, n: int) -> list[int]:
@@ -216,6 +221,8 @@ class Trainer:
         net = self.policy.net
         net.model.learnable_tokens.requires_grad_(not self.policy.config["freeze_learnable_tokens"])
         net.vlm.model.visual.requires_grad_(not self.s.freeze_vision)
+        if stage == 2 and self.s.freeze_vlm_stage2:
+            net.vlm.requires_grad_(False)
 
         def loss_fn(step, g):
             batch = self.batcher.make(self.batch_samples(g, schedule.batch_size), g)
