@@ -10,7 +10,25 @@ from ..sim import PlanarArmSim, vqa_pairs
 from ..sim.scene import BLOCKS
 
 
-class SimVqaDataset:
+class _SeededScenes:
+    """`size` scenes, scene i rendered from the seed [seed, i] at a random start pose."""
+
+    def __init__(self, size: int, seed: int, split: str, blocks: tuple[int, int]):
+        self.size, self.seed, self.split, self.blocks = int(size), int(seed), split, blocks
+        self._sim = PlanarArmSim()
+
+    def __len__(self) -> int:
+        return self.size
+
+    def _scene(self, i: int):
+        """(the scene's generator, after the draw that seeded the simulator; its first observation)."""
+        if not 0 <= i < self.size:
+            raise IndexError(i)
+        rng = np.random.default_rng([self.seed, i])
+        return rng, self._sim.reset(int(rng.integers(2**31)), split=self.split, blocks=self.blocks)
+
+
+class SimVqaDataset(_SeededScenes):
     """`size` (question, answer) samples, each from its own seeded scene at a random start pose.
     Samples: {"images": {camera: uint8}, "state": float32, "task": question, "answer": str,
     "mode": "vqa", "episode": "vqa_{i}", "frame": 0, "blocks": [(colour, column, row), …]}.
@@ -21,18 +39,11 @@ class SimVqaDataset:
 
     def __init__(self, size: int, seed: int = 0, split: str = "train", blocks: tuple[int, int] = BLOCKS,
                  ask: str = "", cacheable: bool = True):
-        self.size, self.seed, self.split, self.blocks, self.ask = int(size), int(seed), split, blocks, ask
-        self.cacheable = cacheable
-        self._sim = PlanarArmSim()
-
-    def __len__(self) -> int:
-        return self.size
+        super().__init__(size, seed, split, blocks)
+        self.ask, self.cacheable = ask, cacheable
 
     def __getitem__(self, i: int) -> dict:
-        if not 0 <= i < self.size:
-            raise IndexError(i)
-        rng = np.random.default_rng([self.seed, i])
-        obs = self._sim.reset(int(rng.integers(2**31)), split=self.split, blocks=self.blocks)
+        rng, obs = self._scene(i)
         pairs = [p for p in vqa_pairs(self._sim.scene) if p[0].startswith(self.ask)]
         if not pairs:
             raise ValueError(f"scene {i}: no question starts with {self.ask!r}")
@@ -42,7 +53,7 @@ class SimVqaDataset:
                 "mode": "vqa", "episode": f"vqa_{i}" if self.cacheable else None, "frame": 0, "blocks": blocks}
 
 
-class SimPlaceDataset:
+class SimPlaceDataset(_SeededScenes):
     """`size` robot-prompt samples labelled with their target's place only: each a fresh seeded scene
     at a random start pose, the robot instruction ("reach the red block") and the state, with the
     place word (`sim.scene.place_word`) as the subtask and no actions. They train the robot prompt's
@@ -51,17 +62,10 @@ class SimPlaceDataset:
     Samples: {"images", "state", "task", "subtask", "episode": None, "frame": 0, "blocks"}."""
 
     def __init__(self, size: int, seed: int = 0, split: str = "train", blocks: tuple[int, int] = BLOCKS):
-        self.size, self.seed, self.split, self.blocks = int(size), int(seed), split, blocks
-        self._sim = PlanarArmSim()
-
-    def __len__(self) -> int:
-        return self.size
+        super().__init__(size, seed, split, blocks)
 
     def __getitem__(self, i: int) -> dict:
-        if not 0 <= i < self.size:
-            raise IndexError(i)
-        rng = np.random.default_rng([self.seed, i])
-        obs = self._sim.reset(int(rng.integers(2**31)), split=self.split, blocks=self.blocks)
+        _, obs = self._scene(i)
         scene = self._sim.scene
         return {"images": obs.images, "state": obs.state.astype(np.float32), "task": scene.instruction,
                 "subtask": scene.target_block.place, "episode": None, "frame": 0,
