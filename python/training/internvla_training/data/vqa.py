@@ -13,7 +13,7 @@ from ..sim.scene import BLOCKS
 class _SeededScenes:
     """`size` scenes, scene i rendered from the seed [seed, i] at a random start pose."""
 
-    def __init__(self, size: int, seed: int, split: str, blocks: tuple[int, int]):
+    def __init__(self, size: int, seed: int = 0, split: str = "train", blocks: tuple[int, int] = BLOCKS):
         self.size, self.seed, self.split, self.blocks = int(size), int(seed), split, blocks
         self._sim = PlanarArmSim()
 
@@ -61,9 +61,6 @@ class SimPlaceDataset(_SeededScenes):
     the start pose), without the expert. `split="train"`: a held-out binding is never the target.
     Samples: {"images", "state", "task", "subtask", "episode": None, "frame": 0, "blocks"}."""
 
-    def __init__(self, size: int, seed: int = 0, split: str = "train", blocks: tuple[int, int] = BLOCKS):
-        super().__init__(size, seed, split, blocks)
-
     def __getitem__(self, i: int) -> dict:
         _, obs = self._scene(i)
         scene = self._sim.scene
@@ -73,8 +70,8 @@ class SimPlaceDataset(_SeededScenes):
 
 
 class Interleaved:
-    """Two sample sets as one: index i takes `first[i // 2]` for even i, `second[i // 2]` for odd i
-    (each wrapped to its length), so a uniform draw takes each half the time."""
+    """Two sample sets as one: index i takes `first[i // 2]` for even i, `second[i // 2]` for odd i,
+    over twice the shorter set's length, so a uniform draw takes each half the time."""
 
     def __init__(self, first, second):
         self.first, self.second = first, second

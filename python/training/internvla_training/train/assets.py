@@ -122,8 +122,8 @@ def check_single_tokens(tokenizer_dir: Path, words: tuple[str, ...] | list[str])
     after the chat template's "\n\n", which the split regex keeps apart."""
     from tokenizers import Tokenizer
     tok = Tokenizer.from_file(str(tokenizer_dir / "tokenizer.json"))
-    split = {w: tok.encode(w, add_special_tokens=False).tokens for w in words
-             if len(tok.encode(w, add_special_tokens=False).ids) != 1}
+    pieces = {w: tok.encode(w, add_special_tokens=False).tokens for w in words}
+    split = {w: t for w, t in pieces.items() if len(t) != 1}
     if split:
         raise ValueError("the task tokenizer splits words that must be one token: "
                          + "; ".join(f"{w!r} → {t}" for w, t in split.items()))

@@ -35,7 +35,7 @@ import torch
 
 from .. import a15
 
-from ..sim.scene import COLUMNS, ROWS, place_word
+from ..sim.scene import place_word, places
 from .trainer import Trainer, TrainSettings
 
 DEMO_HELDOUT_EPISODES = 2
@@ -233,11 +233,11 @@ def main(argv=None) -> int:
     print(dataset.report(), flush=True)
     # Each VQA sample is its own scene, rendered when drawn and never cached: the VLM must learn
     # to find the named block in new scenes, not remember the training episodes' few hundred.
-    vqa = SimVqaDataset(args.vqa, seed=args.seed, cacheable=False,
-                        blocks=tuple(args.vqa_blocks) if args.vqa_blocks else BLOCKS)
+    vqa_blocks = tuple(args.vqa_blocks) if args.vqa_blocks else BLOCKS
+    vqa = SimVqaDataset(args.vqa, seed=args.seed, cacheable=False, blocks=vqa_blocks)
     if args.place_label_scenes:
         from ..data import Interleaved, SimPlaceDataset
-        vqa = Interleaved(vqa, SimPlaceDataset(args.vqa, seed=args.seed + PLACE_SEED_OFFSET, blocks=vqa.blocks))
+        vqa = Interleaved(vqa, SimPlaceDataset(args.vqa, seed=args.seed + PLACE_SEED_OFFSET, blocks=vqa_blocks))
     # The grounding stage's scenes: a seed stream of their own, one to three blocks (a lone block
     # is the easy case: its place is read without matching a colour).
     grounding = SimVqaDataset(10**6, seed=args.seed + GROUNDING_SEED_OFFSET, blocks=(1, 3), ask="where is",
@@ -259,7 +259,7 @@ def main(argv=None) -> int:
     s.freeze_vision = args.freeze_vision
     s.inference_prefix = args.inference_prefix
     s.freeze_vlm_stage2 = args.freeze_vlm_stage2
-    s.single_token_words = tuple(place_word(r, c) for r in ROWS for c in COLUMNS)
+    s.single_token_words = tuple(place_word(row, column) for column, row in places())
     weighted = DemoSamples(dataset, args.early_frames, args.early_weight, subtask=args.subtask,
                            first_frames=args.first_frames)
     trainer = Trainer(weighted, demo_embodiment(toml_text, delta=args.delta_actions), work, s, vqa=vqa,
@@ -281,7 +281,7 @@ def main(argv=None) -> int:
               "steps": {"stage0": args.stage0_steps, "grounding": args.grounding_steps, "stage1": args.stage1_steps,
                         "stage2": args.stage2_steps},
               "grounding_lr": args.grounding_lr,
-              "lr": args.lr, "stage2_lr": s.stage2.lr, "vqa_blocks": list(vqa.first.blocks if args.place_label_scenes else vqa.blocks),
+              "lr": args.lr, "stage2_lr": s.stage2.lr, "vqa_blocks": list(vqa_blocks),
               "place_label_scenes": args.place_label_scenes, "first_frames": args.first_frames, "early_frames": args.early_frames, "early_weight": args.early_weight,
               "flow_real_dims_only": args.flow_real_dims,
               "flow_samples": args.flow_samples, "subtask": args.subtask,

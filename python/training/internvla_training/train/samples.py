@@ -139,18 +139,24 @@ class Batcher:
         images = sample["images"]
         return [resize_with_pad(u8_to_float(images[c])) for c in self.policy.embodiment.cameras if c in images]
 
+    def _render(self, n_views: int, user: str, assistant: str) -> tuple[str, str]:
+        """(the chat text with `assistant` as the answer, the same prompt with the generation prompt
+        added: the text the labels start after)."""
+        template = self.processor.chat_template
+        full = prompt.render(self.tokenizer, template, prompt.messages(n_views, user, assistant), False)
+        head = prompt.render(self.tokenizer, template, prompt.messages(n_views, user), True)
+        assert full.startswith(head), "the training text must start with its generation prompt"
+        return full, head
+
     def _texts(self, sample: dict, n_views: int, generator: torch.Generator | None = None
                ) -> tuple[str, str, np.ndarray | None]:
         """(full training text, the prompt it starts with (generation prompt added), actions)."""
         emb, cfg = self.policy.embodiment, self.policy.config
-        template = self.processor.chat_template
         if "answer" in sample:  # VQA: the question takes the task's place, no state, answer labelled
             question = sample.get("question", sample.get("task", ""))
             user = prompt.user_text(question, None, sample.get("mode", emb.control_mode), output="<SubTask>",
                                     tokenize_state=False)
-            full = prompt.render(self.tokenizer, template, prompt.messages(n_views, user, sample["answer"]), False)
-            head = prompt.render(self.tokenizer, template, prompt.messages(n_views, user), True)
-            return full, head, None
+            return *self._render(n_views, user, sample["answer"]), None
         state = np.asarray(sample["state"], dtype=np.float32)
         max_dim = cfg["max_state_dim"]
         normalized = np.zeros(max_dim, dtype=np.float32)
@@ -158,9 +164,7 @@ class Batcher:
         if "actions" not in sample:  # a robot prompt labelled with its subtask alone (LABEL_TEXT)
             output = prompt.EVAL_OUTPUT if self.inference_prefix else "<SubTask>"
             user = prompt.user_text(sample["task"], normalized, emb.control_mode, output=output, max_state_dim=max_dim)
-            full = prompt.render(self.tokenizer, template, prompt.messages(n_views, user, sample["subtask"]), False)
-            head = prompt.render(self.tokenizer, template, prompt.messages(n_views, user), True)
-            return full, head, None
+            return *self._render(n_views, user, sample["subtask"]), None
         actions = self.normalized_actions(sample)
         fast_ids = self.fast.encode(actions.astype(np.float64))
         bad = [k for k in fast_ids if not 0 <= k < prompt.NUM_ACTION_TOKENS]
@@ -172,10 +176,7 @@ class Batcher:
         output = prompt.EVAL_OUTPUT if self.inference_prefix else "<SubTask, Action>" if use_sub else "<Action>"
         assistant = f"{subtask}; {action_text}" if use_sub else action_text
         user = prompt.user_text(sample["task"], normalized, emb.control_mode, output=output, max_state_dim=max_dim)
-        full = prompt.render(self.tokenizer, template, prompt.messages(n_views, user, assistant), False)
-        head = prompt.render(self.tokenizer, template, prompt.messages(n_views, user), True)
-        assert full.startswith(head), "the training text must start with its generation prompt"
-        return full, head, actions
+        return *self._render(n_views, user, assistant), actions
 
     def pixels(self, sample: dict) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """Per view (pixel_values, image_grid_thw) from the Qwen image processor, cached per
