@@ -370,6 +370,12 @@ def test_demo_samples_label_the_target_place(dataset):
     assert len(first) == 2 * len(dataset.episodes) and {first[i]["frame"] for i in range(len(first))} == {0, 1}
     with pytest.raises(ValueError, match="first-frames"):
         DemoSamples(dataset, first_frames=-1)
+    quiet = DemoSamples(dataset, subtask_frames=3)  # the place labelled on frames 0-2, carried unlabelled after
+    frames = [quiet[i] for i in range(len(quiet))]
+    assert all(f["subtask"] for f in frames)
+    assert {f["frame"] for f in frames if f.get("label_subtask", True)} == {0, 1, 2}
+    with pytest.raises(ValueError, match="subtask-frames"):
+        DemoSamples(dataset, subtask_frames=-1)
     assert place_subtask({}) is None and place_subtask({"episode": {"target_row": "far"}}) is None
     with pytest.raises(ValueError, match="early-weight"):
         DemoSamples(dataset, weight=0)

@@ -167,6 +167,23 @@ def test_place_label_samples_label_the_subtask_of_a_robot_prompt(setup):
         assert f"Output: {output}" in tok.decode(b.input_ids[0])
 
 
+def test_an_unlabelled_subtask_stays_in_the_text(setup):
+    """"label_subtask": False keeps the subtask in the assistant turn (the same ids) but labels the
+    FAST tokens only, so the generation prompt's last position is never trained to predict a FAST
+    token; the flow target and the expert's prefix do not change."""
+    policy, fast, data = setup["policy"], setup["fast"], setup["data"][:2]
+    quiet = [dict(s, label_subtask=False) for s in data]
+    batcher = Batcher(policy, fast, subtask_prob=1.0, inference_prefix=True)
+    labelled, unlabelled = batcher.make(data), batcher.make(quiet)
+    assert torch.equal(labelled.input_ids, unlabelled.input_ids)
+    assert torch.equal(labelled.expert_end, unlabelled.expert_end) and torch.equal(labelled.actions, unlabelled.actions)
+    tok = policy.processor.tokenizer
+    for row in range(2):
+        first = int(unlabelled.fast_start[row])
+        assert bool((unlabelled.labels[row, :first] == -100).all()) and int(unlabelled.labels[row, first]) >= 0
+        assert tok.decode(labelled.labels[row][labelled.labels[row] != -100]).startswith(data[row]["subtask"])
+
+
 def test_single_token_words_are_checked(setup, tmp_path):
     """The trainer's tokenizer check: a word of the corpus stays one token; a split one is named."""
     corpus = assets.task_corpus(["reach the red block"] + ["farleft", "nearright"] * 50, 0)

@@ -42,6 +42,7 @@ DEMO_HELDOUT_EPISODES = 2
 SINGLE_BLOCK_SEED_OFFSET = 1_000_003
 GROUNDING_SEED_OFFSET = 2_000_003
 PLACE_SEED_OFFSET = 3_000_017
+GROUNDING_PLACE_SEED_OFFSET = 4_000_037
 
 
 def demo_embodiment(toml_text: str, delta: bool = True) -> a15.Embodiment:
@@ -86,9 +87,14 @@ class DemoSamples:
     - `first_frames` > 0: only each episode's first frames. Later frames hand the policy a shortcut:
       the binned state in the prompt says where the arm is going (a held arm sits on its block), so
       a tiny VLM trained on every frame learned to predict from the state and never from its images
-      (measured 2026-12-23: swapping the images moved the logits by 0.003, the state by 4.1)."""
+      (measured 2026-12-23: swapping the images moved the logits by 0.003, the state by 4.1).
+    - `subtask_frames` > 0: the subtask CE-labelled only on each episode's first frames, where the
+      arm is still near its start pose and the binned state cannot tell the place (the same
+      shortcut, for the answer alone). Later frames keep the subtask in their text, unlabelled
+      ("label_subtask": False), so the answer position is never trained to predict a FAST token."""
 
-    def __init__(self, dataset, early: int = 15, weight: int = 1, subtask: bool = True, first_frames: int = 0):
+    def __init__(self, dataset, early: int = 15, weight: int = 1, subtask: bool = True, first_frames: int = 0,
+                 subtask_frames: int = 0):
         if weight < 1:
             raise ValueError(f"--early-weight {weight}: must be at least 1")
         if first_frames < 0:
@@ -98,6 +104,9 @@ class DemoSamples:
         if weight > 1:
             self.order += [i for i in self.order if dataset.index[i].frame < early] * (weight - 1)
         self.subtasks = [place_subtask(ep.metadata) if subtask else None for ep in dataset.episodes]
+        if subtask_frames < 0:
+            raise ValueError(f"--subtask-frames {subtask_frames}: must be 0 (every frame) or more")
+        self.subtask_frames = subtask_frames
 
     def __len__(self) -> int:
         return len(self.order)
@@ -105,9 +114,12 @@ class DemoSamples:
     def __getitem__(self, i: int) -> dict:
         index = self.order[i]
         sample = self.dataset[index]
-        subtask = self.subtasks[self.dataset.index[index].episode]
+        ref = self.dataset.index[index]
+        subtask = self.subtasks[ref.episode]
         if subtask:
             sample["subtask"] = subtask
+            if self.subtask_frames and ref.frame >= self.subtask_frames:
+                sample["label_subtask"] = False
         return sample
 
 
@@ -159,6 +171,9 @@ def parse(argv):
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--first-frames", type=int, default=0,
                    help="train on each episode's first N frames only (0: every frame)")
+    p.add_argument("--subtask-frames", type=int, default=0,
+                   help="label the subtask on each episode's first N frames only (0: every frame): later frames' "
+                        "binned state already tells where the arm is going")
     p.add_argument("--early-frames", type=int, default=15, help="frames from each episode start drawn more often")
     p.add_argument("--early-weight", type=int, default=1, help="how many times more (1: uniform frames)")
     p.add_argument("--flow-real-dims", action=argparse.BooleanOptionalAction, default=True,
@@ -190,6 +205,10 @@ def parse(argv):
     p.add_argument("--place-label-scenes", action="store_true",
                    help="half of each batch's VQA slots in stages 1 and 2 go to fresh robot-prompt scenes "
                         "labelled with their place alone (data.SimPlaceDataset: no actions)")
+    p.add_argument("--grounding-place-scenes", action=argparse.BooleanOptionalAction, default=False,
+                   help="half of the grounding stage's samples are fresh robot-prompt scenes labelled with their "
+                        "place (data.SimPlaceDataset), so the robot prompt learns to find the named block on as "
+                        "many scenes as the \"where is\" question, and beside it")
     p.add_argument("--vqa-per-batch", type=int, default=2, help="VQA samples in each batch of stages 1 and 2")
     p.add_argument("--size", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a ModelSize width or depth (hidden, intermediate, heads, head_dim, vision_hidden, "
@@ -242,6 +261,10 @@ def main(argv=None) -> int:
     # is the easy case: its place is read without matching a colour).
     grounding = SimVqaDataset(10**6, seed=args.seed + GROUNDING_SEED_OFFSET, blocks=(1, 3), ask="where is",
                               cacheable=False)
+    if args.grounding_place_scenes:
+        from ..data import Interleaved, SimPlaceDataset
+        grounding = Interleaved(grounding, SimPlaceDataset(10**6, seed=args.seed + GROUNDING_PLACE_SEED_OFFSET,
+                                                           blocks=(1, 3)))
     s = TrainSettings(seed=args.seed)
     s.grounding.steps, s.grounding.lr, s.grounding.batch_size = args.grounding_steps, args.grounding_lr, args.batch
     s.size.layer_types = layer_pattern(args.layers)
@@ -261,7 +284,7 @@ def main(argv=None) -> int:
     s.freeze_vlm_stage2 = args.freeze_vlm_stage2
     s.single_token_words = tuple(place_word(row, column) for column, row in places())
     weighted = DemoSamples(dataset, args.early_frames, args.early_weight, subtask=args.subtask,
-                           first_frames=args.first_frames)
+                           first_frames=args.first_frames, subtask_frames=args.subtask_frames)
     trainer = Trainer(weighted, demo_embodiment(toml_text, delta=args.delta_actions), work, s, vqa=vqa,
                       grounding=grounding)
     times = trainer.run_all()
@@ -282,7 +305,8 @@ def main(argv=None) -> int:
                         "stage2": args.stage2_steps},
               "grounding_lr": args.grounding_lr,
               "lr": args.lr, "stage2_lr": s.stage2.lr, "vqa_blocks": list(vqa_blocks),
-              "place_label_scenes": args.place_label_scenes, "first_frames": args.first_frames, "early_frames": args.early_frames, "early_weight": args.early_weight,
+              "place_label_scenes": args.place_label_scenes,
+              "grounding_place_scenes": args.grounding_place_scenes, "first_frames": args.first_frames, "subtask_frames": args.subtask_frames, "early_frames": args.early_frames, "early_weight": args.early_weight,
               "flow_real_dims_only": args.flow_real_dims,
               "flow_samples": args.flow_samples, "subtask": args.subtask,
               "subtask_prob": args.subtask_prob,

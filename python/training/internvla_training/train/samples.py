@@ -236,8 +236,10 @@ class Batcher:
                     raise BadSample(f"{where(s)}: no FAST token survived tokenization")
                 fast_start[b] = first
                 expert_end[b] = head_len if self.inference_prefix else first
-                # label mode FAST labels from the first FAST token, BOTH from the assistant text
-                cut = first if texts[b][len(heads[b]):].startswith("<robot_action_") else head_len
+                # label mode FAST labels from the first FAST token, BOTH from the assistant text;
+                # a sample with "label_subtask": False keeps its subtask in the text, unlabelled
+                fast_only = texts[b][len(heads[b]):].startswith("<robot_action_") or not s.get("label_subtask", True)
+                cut = first if fast_only else head_len
             else:
                 cut = head_len
             labels[b, :cut] = IGNORE
