@@ -184,6 +184,19 @@ def test_an_unlabelled_subtask_stays_in_the_text(setup):
         assert tok.decode(labelled.labels[row][labelled.labels[row] != -100]).startswith(data[row]["subtask"])
 
 
+def test_frozen_vision_can_train_its_merger(setup):
+    """`freeze_vision` freezes the whole tower; with `train_vision_merger` its merger trains too."""
+    import types
+    visual = setup["policy"].net.vlm.model.visual
+    for merger in (False, True):
+        fake = types.SimpleNamespace(policy=setup["policy"],
+                                     s=TrainSettings(freeze_vision=True, train_vision_merger=merger))
+        Trainer._vision_trainable(fake)
+        assert all(p.requires_grad == merger for p in visual.merger.parameters())
+        assert not any(p.requires_grad for p in visual.patch_embed.parameters())
+    visual.requires_grad_(True)
+
+
 def test_single_token_words_are_checked(setup, tmp_path):
     """The trainer's tokenizer check: a word of the corpus stays one token; a split one is named."""
     corpus = assets.task_corpus(["reach the red block"] + ["farleft", "nearright"] * 50, 0)

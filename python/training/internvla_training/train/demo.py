@@ -39,6 +39,12 @@ from ..sim.scene import place_word, places
 from .trainer import Trainer, TrainSettings
 
 DEMO_HELDOUT_EPISODES = 2
+# The demo's widths where they differ from ModelSize's: a text width of 96 instead of 64. After
+# 3000 grounding steps its robot prompt found the named block on 72.5 % of fresh trained-binding
+# scenes and 40 % of held-out ones (64 wide, four heads: 59 / 15 %; 128 wide sat on a constant
+# answer), and the full recipe went from 49 to 52 % in closed loop over 200 trials (examples/demo/
+# README.md, 2026-12-24). `--size` overrides these.
+DEMO_SIZE = {"hidden": 96, "intermediate": 192}
 SINGLE_BLOCK_SEED_OFFSET = 1_000_003
 GROUNDING_SEED_OFFSET = 2_000_003
 PLACE_SEED_OFFSET = 3_000_017
@@ -205,10 +211,11 @@ def parse(argv):
     p.add_argument("--place-label-scenes", action="store_true",
                    help="half of each batch's VQA slots in stages 1 and 2 go to fresh robot-prompt scenes "
                         "labelled with their place alone (data.SimPlaceDataset: no actions)")
-    p.add_argument("--grounding-place-scenes", action=argparse.BooleanOptionalAction, default=False,
-                   help="half of the grounding stage's samples are fresh robot-prompt scenes labelled with their "
-                        "place (data.SimPlaceDataset), so the robot prompt learns to find the named block on as "
-                        "many scenes as the \"where is\" question, and beside it")
+    p.add_argument("--grounding-place-scenes", action=argparse.BooleanOptionalAction, default=True,
+                   help="half of the grounding stage's samples are fresh robot-prompt scenes at a start pose, "
+                        "labelled with their place (data.SimPlaceDataset), so the robot prompt learns to find the "
+                        "named block on as many scenes as the \"where is\" question, beside it (default; the "
+                        "episodes alone left it at 29 %% on fresh scenes, 2026-12-24)")
     p.add_argument("--vqa-per-batch", type=int, default=2, help="VQA samples in each batch of stages 1 and 2")
     p.add_argument("--size", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a ModelSize width or depth (hidden, intermediate, heads, head_dim, vision_hidden, "
@@ -216,6 +223,8 @@ def parse(argv):
     p.add_argument("--freeze-vision", action=argparse.BooleanOptionalAction, default=True,
                    help="keep the vision tower at its seeded init after stage 0 (its random features "
                         "carry the blocks' places; trained from scratch at the LM's rate it lost them)")
+    p.add_argument("--train-merger", action=argparse.BooleanOptionalAction, default=False,
+                   help="with the vision tower frozen, still train its merger (the 2x2 merge MLP into the LM)")
     p.add_argument("--n-action-steps", type=int, default=10,
                    help="the bundle's n_action_steps: actions executed per chunk before the policy re-plans "
                         "(closed-loop and `internvla infer` default to it; the official default is the whole "
@@ -268,7 +277,7 @@ def main(argv=None) -> int:
     s = TrainSettings(seed=args.seed)
     s.grounding.steps, s.grounding.lr, s.grounding.batch_size = args.grounding_steps, args.grounding_lr, args.batch
     s.size.layer_types = layer_pattern(args.layers)
-    for item in args.size:
+    for item in [f"{k}={v}" for k, v in DEMO_SIZE.items()] + args.size:
         set_size(s.size, item)
     for sched, steps in ((s.stage0, args.stage0_steps), (s.stage1, args.stage1_steps), (s.stage2, args.stage2_steps)):
         sched.steps, sched.batch_size, sched.bf16 = steps, args.batch, args.bf16
@@ -280,6 +289,7 @@ def main(argv=None) -> int:
     s.stage1_subtask_prob = args.stage1_subtask_prob
     s.vqa_per_batch = args.vqa_per_batch
     s.freeze_vision = args.freeze_vision
+    s.train_vision_merger = args.train_merger
     s.inference_prefix = args.inference_prefix
     s.freeze_vlm_stage2 = args.freeze_vlm_stage2
     s.single_token_words = tuple(place_word(row, column) for column, row in places())
@@ -312,7 +322,7 @@ def main(argv=None) -> int:
               "subtask_prob": args.subtask_prob,
               "stage1_subtask_prob": args.stage1_subtask_prob, "inference_prefix": args.inference_prefix,
               "freeze_vlm_stage2": args.freeze_vlm_stage2, "vqa_per_batch": args.vqa_per_batch, "layers": [str(x) for x in s.size.layer_types],
-              "size": dataclasses.asdict(s.size), "bf16": args.bf16, "delta_actions": args.delta_actions, "freeze_vision": args.freeze_vision, "n_action_steps": args.n_action_steps,
+              "size": dataclasses.asdict(s.size), "bf16": args.bf16, "delta_actions": args.delta_actions, "freeze_vision": args.freeze_vision, "train_merger": args.train_merger, "n_action_steps": args.n_action_steps,
               "skipped": dict(trainer.skips.counts),
               "seconds": {"episodes": round(t_episodes, 1), **{k: round(v, 1) for k, v in times.items()},
                           "total": round(time.perf_counter() - clock, 1)}}

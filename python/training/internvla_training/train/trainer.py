@@ -60,6 +60,10 @@ class TrainSettings:
     # block's row at 73 % of its training scenes after 250 steps, then at chance for good), while
     # the frozen init tower's tokens carry it (a linear probe reads the row at 98.8 %).
     freeze_vision: bool = False
+    # With `freeze_vision`: still train the vision tower's merger (the 2×2 patch merge and its MLP
+    # into the LM's width), so the tokens the LM reads can come to separate the blocks' colours
+    # while the patch features below stay at their seeded init.
+    train_vision_merger: bool = False
     # Words the task tokenizer must keep as one token each (the demo's place names: the generation
     # prompt's last position then predicts a whole place). They join the tokenizer's corpus, and
     # `prepare` fails before any training step if one of them still takes several tokens.
@@ -206,7 +210,7 @@ class Trainer:
             return []
         net = self.policy.net
         net.model.learnable_tokens.requires_grad_(False)
-        net.vlm.model.visual.requires_grad_(not self.s.freeze_vision)
+        self._vision_trainable()
 
         def loss_fn(step, g):
             picks = torch.randint(len(self.grounding), (schedule.batch_size,), generator=g).tolist()
@@ -220,7 +224,7 @@ class Trainer:
         self.batcher.subtask_prob = self.s.stage1_subtask_prob if stage == 1 else self.s.subtask_prob
         net = self.policy.net
         net.model.learnable_tokens.requires_grad_(not self.policy.config["freeze_learnable_tokens"])
-        net.vlm.model.visual.requires_grad_(not self.s.freeze_vision)
+        self._vision_trainable()
         if stage == 2 and self.s.freeze_vlm_stage2:
             net.vlm.requires_grad_(False)
 
@@ -230,6 +234,13 @@ class Trainer:
             return compute_losses(self.policy, batch, stage, self.video, latents, self.s.weights, g)
 
         return self._train_policy(f"stage{stage}", stage, net.parameters(), loss_fn, schedule)
+
+    def _vision_trainable(self) -> None:
+        """The vision tower trains unless `freeze_vision`; its merger also with `train_vision_merger`."""
+        visual = self.policy.net.vlm.model.visual
+        visual.requires_grad_(not self.s.freeze_vision)
+        if self.s.train_vision_merger:
+            visual.merger.requires_grad_(True)
 
     def _train_policy(self, name: str, stage: int, parameters, loss_fn, schedule: loop.Schedule) -> list[dict]:
         """`loop.run` over those of `parameters` that require grad, the policy in train mode, then
