@@ -437,11 +437,13 @@ def test_grounding_stage_trains_the_vlm_on_vqa_alone(setup, tmp_path):
 
 def test_grounding_probe_of_the_demo_bundle():
     """`train.grounding --bundle`: the demo bundle's VLM, loaded from disk, answers fresh "where is
-    the X block?" scenes; the accuracies are fractions of the scenes asked, per block count."""
+    the X block?" scenes per block count, the robot prompt on trained and held-out bindings, and
+    "where is" about the held-out scenes' named block; each a fraction of the scenes asked."""
     from internvla_training.environment import REPO_ROOT
     from internvla_training.train.grounding import bundle_accuracy
     acc = bundle_accuracy(REPO_ROOT / "examples" / "demo", scenes=4)
-    assert set(acc) == {"1-1 blocks", "2-3 blocks"}
+    assert set(acc) == {"1-1 blocks", "2-3 blocks", "robot prompt, train bindings", "robot prompt, heldout bindings",
+                        "where is, heldout bindings"}
     assert all(v in (0.0, 0.25, 0.5, 0.75, 1.0) for v in acc.values()), acc
 
 

@@ -14,7 +14,9 @@ a few hundred steps, which tells a broken loss or label apart from a VLM that ca
     python -m internvla_training.train.grounding --bundle examples/demo [--scenes 96]
 
 measures a trained bundle's VLM instead (PyTorch, as loaded from disk): the first answer token's
-accuracy on fresh "where is the X block?" scenes of one block and of two to three, as JSON.
+accuracy on fresh "where is the X block?" scenes of one block and of two to three, on the robot
+prompt of inference (trained and held-out bindings: the place answer the expert follows), and on
+"where is" asked about the held-out scenes' named block, as JSON.
 """
 
 from __future__ import annotations
@@ -103,16 +105,27 @@ def parse(argv):
 
 
 def bundle_accuracy(bundle: Path, scenes: int, seed: int = 424_242) -> dict[str, float]:
-    """First answer-token accuracy of a bundle's VLM on fresh "where is the X block?" scenes (a seed
-    stream of their own), per block count."""
+    """First answer-token accuracy of a bundle's VLM on fresh scenes (seed streams of their own):
+    "where is the X block?" per block count; the robot prompt of inference ("reach the X block",
+    the state, "Output: <Subtask, Action>") answered with the named block's place, on trained and on
+    held-out bindings; and "where is" asked about the named block of the held-out-binding scenes
+    (the same VLM's answer to the question the robot prompt stands for)."""
     from ..a15.bundle import load_bundle
+    from ..data import SimPlaceDataset
     from .samples import Batcher
     policy = load_bundle(bundle)
-    batcher = Batcher(policy, None, subtask_prob=1.0)
+    batcher = Batcher(policy, None, subtask_prob=1.0, inference_prefix=True)
     out = {}
     for blocks in ((1, 1), (2, 3)):
         data = SimVqaDataset(scenes, seed=seed, blocks=blocks, ask="where is", cacheable=False)
         out[f"{blocks[0]}-{blocks[1]} blocks"] = first_token_accuracy(policy, batcher, [data[i] for i in range(scenes)])
+    for split in ("train", "heldout"):
+        robot = SimPlaceDataset(scenes, seed=seed + 1, split=split)
+        samples = [robot[i] for i in range(scenes)]
+        out[f"robot prompt, {split} bindings"] = first_token_accuracy(policy, batcher, samples)
+    asked = [{"images": s["images"], "state": s["state"], "answer": s["subtask"], "mode": "vqa", "episode": None,
+              "frame": 0, "task": s["task"].replace("reach the ", "where is the ") + "?"} for s in samples]
+    out["where is, heldout bindings"] = first_token_accuracy(policy, batcher, asked)
     return out
 
 
