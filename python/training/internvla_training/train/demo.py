@@ -10,15 +10,17 @@ Steps: expert episodes of the planar-arm task (internvla_training.sim: `--train-
 episodes and 2 held-out-binding demo episodes, ROS 2 MCAP) → the MCAP dataset (the runtime's `[mcap]`
 alignment) and synthetic VQA sets of freshly rendered scenes → stats, the task tokenizer and the FAST
 fit on the training actions → stage 0 (the tiny Wan on the episodes' frames, then frozen) → the
-grounding stage (CE on "where is the X block?" alone, the pretrained VLM's role) → stage 1 → stage 2
+grounding stage (CE on "where is the X block?" and on place-labelled robot prompts of fresh scenes,
+the pretrained VLM's role) → stage 1 → stage 2
 → DIR: the bundle in the official layout (config.json, model.safetensors, stats.json, vlm/),
 embodiment.toml with the `[mcap]` map, fast/ (the FAST tokenizer of the labels), planar_arm.urdf,
 episodes/ (the 2 held-out demo episodes), training/ (losses.csv, losses.png, report.json).
 Single-threaded by default: on a shared 2-core machine one thread was several times faster per step
 than two. The defaults are the recipe measured in examples/demo/README.md (learning rates ≤ 5e-4: at
 2e-3 the tiny VLM sat on a constant answer; the vision tower frozen at its seeded init; six layers
-L F L F L F; places named by one word; robot prompts as at inference, the place labelled on each;
-the VLM frozen in stage 2).
+L F L F L F and a 96-wide text model; places named by one word; robot prompts as at inference, the
+place labelled on each; robot prompts of fresh scenes beside "where is" in the grounding stage; the
+VLM frozen in stage 2).
 """
 
 from __future__ import annotations

@@ -119,12 +119,14 @@ def bundle_accuracy(bundle: Path, scenes: int, seed: int = 424_242) -> dict[str,
     for blocks in ((1, 1), (2, 3)):
         data = SimVqaDataset(scenes, seed=seed, blocks=blocks, ask="where is", cacheable=False)
         out[f"{blocks[0]}-{blocks[1]} blocks"] = first_token_accuracy(policy, batcher, [data[i] for i in range(scenes)])
+    robot = {}
     for split in ("train", "heldout"):
-        robot = SimPlaceDataset(scenes, seed=seed + 1, split=split)
-        samples = [robot[i] for i in range(scenes)]
+        scenes_of_split = SimPlaceDataset(scenes, seed=seed + 1, split=split)
+        robot[split] = [scenes_of_split[i] for i in range(scenes)]
+    for split, samples in robot.items():
         out[f"robot prompt, {split} bindings"] = first_token_accuracy(policy, batcher, samples)
     asked = [{"images": s["images"], "state": s["state"], "answer": s["subtask"], "mode": "vqa", "episode": None,
-              "frame": 0, "task": s["task"].replace("reach the ", "where is the ") + "?"} for s in samples]
+              "frame": 0, "task": s["task"].replace("reach the ", "where is the ") + "?"} for s in robot["heldout"]]
     out["where is, heldout bindings"] = first_token_accuracy(policy, batcher, asked)
     return out
 

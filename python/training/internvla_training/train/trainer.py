@@ -1,11 +1,12 @@
 """The stages of one training run (spec/official_model.md §7, §8) on a dataset of samples
 (`samples.py`): data checks and stats → task tokenizer → FAST fit → stage 0 (the Wan generator on
-the episodes' frames, then frozen) → [grounding: CE on VQA samples alone] → stage 1 (CE) → stage 2 (CE + α·video + β·flow) →
+the episodes' frames, then frozen) → [grounding: CE on VQA and place-labelled samples alone] → stage 1 (CE) → stage 2 (CE + α·video + β·flow) →
 export in the official layout.
 
 `dataset` is anything with `len()` and `[i] → sample` (the simulator's `EpisodeDataset`, or a list);
 `vqa` an optional sequence of VQA samples mixed in at a fixed ratio per batch; `grounding` an
-optional sequence of VQA samples for the grounding stage before stage 1.
+optional sequence of VQA samples (and robot prompts labelled with their subtask alone, no actions)
+for the grounding stage before stage 1.
 
 The grounding stage stands in for what the real A1.5 inherits from its pretrained Qwen3.5: a VLM
 that finds a named object in an image. A tiny VLM trained from scratch does not learn that inside
@@ -203,8 +204,9 @@ class Trainer:
         return torch.stack([self.latent_cache[k] for k in batch.video_keys])
 
     def grounding_stage(self) -> list[dict]:
-        """CE on batches of `grounding` VQA samples only (no robot samples, no expert), the vision
-        tower frozen when `freeze_vision`; nothing to do without samples or steps."""
+        """CE on batches of `grounding` samples only (VQA, and robot prompts labelled with their
+        subtask alone: no actions, no expert), the vision tower frozen when `freeze_vision`; nothing
+        to do without samples or steps."""
         schedule = self.s.grounding
         if not len(self.grounding) or schedule.steps == 0:
             return []
