@@ -244,7 +244,7 @@ def main(argv=None) -> int:
         raise SystemExit(f"--n-action-steps {args.n_action_steps}: expected 1 to the chunk's {chunk}")
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    from ..data import EpisodeDataset, SimVqaDataset
+    from ..data import EpisodeDataset, Interleaved, SimPlaceDataset, SimVqaDataset
     from ..sim import URDF_PATH
     from ..sim.episodes import generate_episodes
     from ..sim.scene import BLOCKS
@@ -266,14 +266,12 @@ def main(argv=None) -> int:
     vqa_blocks = tuple(args.vqa_blocks) if args.vqa_blocks else BLOCKS
     vqa = SimVqaDataset(args.vqa, seed=args.seed, cacheable=False, blocks=vqa_blocks)
     if args.place_label_scenes:
-        from ..data import Interleaved, SimPlaceDataset
         vqa = Interleaved(vqa, SimPlaceDataset(args.vqa, seed=args.seed + PLACE_SEED_OFFSET, blocks=vqa_blocks))
     # The grounding stage's scenes: a seed stream of their own, one to three blocks (a lone block
     # is the easy case: its place is read without matching a colour).
     grounding = SimVqaDataset(10**6, seed=args.seed + GROUNDING_SEED_OFFSET, blocks=(1, 3), ask="where is",
                               cacheable=False)
     if args.grounding_place_scenes:
-        from ..data import Interleaved, SimPlaceDataset
         grounding = Interleaved(grounding, SimPlaceDataset(10**6, seed=args.seed + GROUNDING_PLACE_SEED_OFFSET,
                                                            blocks=(1, 3)))
     s = TrainSettings(seed=args.seed)
