@@ -74,19 +74,72 @@ impl DctPlan {
                 }
             }
         }
-        for k in 0..t {
-            let row = &self.matrix[k * t..(k + 1) * t];
-            let folded = if k % 2 == 0 { &sums } else { &diffs };
-            for b in 0..nb {
-                // Summed in registers over n (ascending, then the middle row).
-                let mut acc = [0.0; LANES];
-                for (n, &c) in row[..half].iter().enumerate() {
-                    axpy(&mut acc, c, &folded[n * nb + b]);
+        let folded = Folded {
+            sums: &sums,
+            diffs: &diffs,
+            rows: &rows,
+            half,
+        };
+        // Frequencies in pairs (an even one on the sums, the odd one after it on the differences)
+        // over groups of 4 column blocks: 8 independent sums in registers, so the adds overlap
+        // instead of waiting on one another.
+        let mut k = 0;
+        while k < t {
+            let mut b = 0;
+            if k + 1 < t {
+                while b + 4 <= nb {
+                    self.forward_group::<2, 4>(&folded, k, b, out);
+                    b += 4;
                 }
-                if t % 2 == 1 {
-                    axpy(&mut acc, row[half], rows.at(half, b));
+                while b < nb {
+                    self.forward_group::<2, 1>(&folded, k, b, out);
+                    b += 1;
                 }
-                rows.store(&acc, b, &mut out[k * dim..(k + 1) * dim]);
+            } else {
+                while b + 4 <= nb {
+                    self.forward_group::<1, 4>(&folded, k, b, out);
+                    b += 4;
+                }
+                while b < nb {
+                    self.forward_group::<1, 1>(&folded, k, b, out);
+                    b += 1;
+                }
+            }
+            k += 2;
+        }
+    }
+
+    /// Frequencies `k..k + K` (k even) for column blocks `b..b + G`: each output is
+    /// `Σ_{n < T/2} C[k][n] folded[n]`, then the middle row's term when T is odd, in that order.
+    #[inline(always)]
+    fn forward_group<const K: usize, const G: usize>(
+        &self,
+        f: &Folded<'_>,
+        k: usize,
+        b: usize,
+        out: &mut [f64],
+    ) {
+        let t = self.horizon;
+        let (nb, half, dim) = (f.rows.per_row, f.half, f.rows.dim);
+        let even_row = &self.matrix[k * t..(k + 1) * t];
+        let odd_row = &self.matrix[(k + K - 1) * t..(k + K) * t];
+        let even = folded_sums::<G>(&even_row[..half], f.sums, nb, b);
+        let odd = if K == 2 {
+            folded_sums::<G>(&odd_row[..half], f.diffs, nb, b)
+        } else {
+            [[0.0; LANES]; G]
+        };
+        for g in 0..G {
+            let (mut even, mut odd) = (even[g], odd[g]);
+            if t % 2 == 1 {
+                let middle = f.rows.at(half, b + g);
+                axpy(&mut even, even_row[half], middle);
+                axpy(&mut odd, odd_row[half], middle);
+            }
+            f.rows.store(&even, b + g, &mut out[k * dim..(k + 1) * dim]);
+            if K == 2 {
+                f.rows
+                    .store(&odd, b + g, &mut out[(k + 1) * dim..(k + 2) * dim]);
             }
         }
     }
@@ -104,36 +157,105 @@ impl DctPlan {
     fn inverse_inner(&self, y: &[f64], dim: usize, out: &mut [f64]) {
         let t = self.horizon;
         debug_assert_eq!(y.len(), t * dim);
-        let half = t / 2;
         let rows = Blocks::new(y, dim);
-        for n in 0..half {
-            for b in 0..rows.per_row {
-                let (mut even, mut odd) = ([0.0; LANES], [0.0; LANES]);
-                for k in (0..t).step_by(2) {
-                    axpy(&mut even, self.matrix[k * t + n], rows.at(k, b));
-                }
-                for k in (1..t).step_by(2) {
-                    axpy(&mut odd, self.matrix[k * t + n], rows.at(k, b));
-                }
-                let (mut first, mut last) = ([0.0; LANES], [0.0; LANES]);
-                for j in 0..LANES {
-                    first[j] = even[j] + odd[j];
-                    last[j] = even[j] - odd[j];
-                }
-                rows.store(&first, b, &mut out[n * dim..(n + 1) * dim]);
-                rows.store(&last, b, &mut out[(t - 1 - n) * dim..(t - n) * dim]);
+        let nb = rows.per_row;
+        // Groups of 4 column blocks, an even and an odd sum each: 8 independent chains.
+        for n in 0..t / 2 {
+            let mut b = 0;
+            while b + 4 <= nb {
+                self.inverse_pair::<4>(&rows, n, b, out);
+                b += 4;
+            }
+            while b < nb {
+                self.inverse_pair::<1>(&rows, n, b, out);
+                b += 1;
             }
         }
         if t % 2 == 1 {
-            for b in 0..rows.per_row {
-                let mut acc = [0.0; LANES];
-                for k in 0..t {
-                    axpy(&mut acc, self.matrix[k * t + half], rows.at(k, b));
-                }
-                rows.store(&acc, b, &mut out[half * dim..(half + 1) * dim]);
+            let mut b = 0;
+            while b + 4 <= nb {
+                self.inverse_middle::<4>(&rows, b, out);
+                b += 4;
+            }
+            while b < nb {
+                self.inverse_middle::<1>(&rows, b, out);
+                b += 1;
             }
         }
     }
+
+    /// Output rows n and T-1-n for column blocks `b..b + G`: `E = Σ_{k even} C[k][n] y[k]` and
+    /// `O = Σ_{k odd} C[k][n] y[k]`, each in increasing k.
+    #[inline(always)]
+    fn inverse_pair<const G: usize>(&self, rows: &Blocks, n: usize, b: usize, out: &mut [f64]) {
+        let t = self.horizon;
+        let (mut even, mut odd) = ([[0.0; LANES]; G], [[0.0; LANES]; G]);
+        for k in (0..t).step_by(2) {
+            let c = self.matrix[k * t + n];
+            for (g, acc) in even.iter_mut().enumerate() {
+                axpy(acc, c, rows.at(k, b + g));
+            }
+        }
+        for k in (1..t).step_by(2) {
+            let c = self.matrix[k * t + n];
+            for (g, acc) in odd.iter_mut().enumerate() {
+                axpy(acc, c, rows.at(k, b + g));
+            }
+        }
+        let dim = rows.dim;
+        for g in 0..G {
+            let (mut first, mut last) = ([0.0; LANES], [0.0; LANES]);
+            for j in 0..LANES {
+                first[j] = even[g][j] + odd[g][j];
+                last[j] = even[g][j] - odd[g][j];
+            }
+            rows.store(&first, b + g, &mut out[n * dim..(n + 1) * dim]);
+            rows.store(&last, b + g, &mut out[(t - 1 - n) * dim..(t - n) * dim]);
+        }
+    }
+
+    /// The middle output row of an odd T for column blocks `b..b + G`.
+    #[inline(always)]
+    fn inverse_middle<const G: usize>(&self, rows: &Blocks, b: usize, out: &mut [f64]) {
+        let t = self.horizon;
+        let half = t / 2;
+        let mut acc = [[0.0; LANES]; G];
+        for k in 0..t {
+            let c = self.matrix[k * t + half];
+            for (g, acc) in acc.iter_mut().enumerate() {
+                axpy(acc, c, rows.at(k, b + g));
+            }
+        }
+        let dim = rows.dim;
+        for (g, acc) in acc.iter().enumerate() {
+            rows.store(acc, b + g, &mut out[half * dim..(half + 1) * dim]);
+        }
+    }
+}
+
+/// `Σ_n row[n] folded[n][b + g]` for g < G, in increasing n (G independent sums in registers).
+#[inline(always)]
+fn folded_sums<const G: usize>(
+    row: &[f64],
+    folded: &[[f64; LANES]],
+    nb: usize,
+    b: usize,
+) -> [[f64; LANES]; G] {
+    let mut acc = [[0.0; LANES]; G];
+    for (n, c) in row.iter().enumerate() {
+        for (g, acc) in acc.iter_mut().enumerate() {
+            axpy(acc, *c, &folded[n * nb + b + g]);
+        }
+    }
+    acc
+}
+
+/// The forward transform's folded inputs: `x[n] ± x[T-1-n]` for n < T/2, and the rows.
+struct Folded<'a> {
+    sums: &'a [[f64; LANES]],
+    diffs: &'a [[f64; LANES]],
+    rows: &'a Blocks,
+    half: usize,
 }
 
 /// Columns per register block: one AVX-512 vector of f64 (two AVX2 ones).
@@ -218,6 +340,66 @@ mod tests {
             plan.inverse(&y, 3, &mut back);
             for (a, b) in x.iter().zip(&back) {
                 assert!((a - b).abs() < 1e-12, "T = {t}");
+            }
+        }
+    }
+
+    /// The blocked kernels give, bit for bit, the scalar folded sums in their documented order
+    /// (so neither the block grouping nor the vector width can move a rounding boundary).
+    #[test]
+    fn blocked_sums_are_the_scalar_sums_bit_for_bit() {
+        for (t, dim) in [(50, 32), (50, 7), (11, 40), (10, 41), (1, 3), (2, 9)] {
+            let plan = DctPlan::new(t);
+            let c = |k: usize, n: usize| plan.matrix[k * t + n];
+            let x: Vec<f64> = (0..t * dim)
+                .map(|i| ((i * 7919 % 1013) as f64 - 506.0) / 311.0)
+                .collect();
+            let (half, odd_t) = (t / 2, t % 2 == 1);
+            let (mut y, mut back) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+            plan.forward(&x, dim, &mut y);
+            plan.inverse(&x, dim, &mut back);
+            for d in 0..dim {
+                let at = |v: &[f64], n: usize| v[n * dim + d];
+                for k in 0..t {
+                    let mut want = 0.0;
+                    for n in 0..half {
+                        let folded = if k % 2 == 0 {
+                            at(&x, n) + at(&x, t - 1 - n)
+                        } else {
+                            at(&x, n) - at(&x, t - 1 - n)
+                        };
+                        want += c(k, n) * folded;
+                    }
+                    if odd_t {
+                        want += c(k, half) * at(&x, half);
+                    }
+                    assert_eq!(
+                        y[k * dim + d].to_bits(),
+                        want.to_bits(),
+                        "T {t} D {dim} k {k}"
+                    );
+                }
+                for n in 0..half {
+                    let (mut even, mut odd) = (0.0, 0.0);
+                    for k in (0..t).step_by(2) {
+                        even += c(k, n) * at(&x, k);
+                    }
+                    for k in (1..t).step_by(2) {
+                        odd += c(k, n) * at(&x, k);
+                    }
+                    assert_eq!(back[n * dim + d].to_bits(), (even + odd).to_bits());
+                    assert_eq!(
+                        back[(t - 1 - n) * dim + d].to_bits(),
+                        (even - odd).to_bits()
+                    );
+                }
+                if odd_t {
+                    let mut middle = 0.0;
+                    for k in 0..t {
+                        middle += c(k, half) * at(&x, k);
+                    }
+                    assert_eq!(back[half * dim + d].to_bits(), middle.to_bits());
+                }
             }
         }
     }
