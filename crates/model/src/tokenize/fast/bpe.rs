@@ -37,16 +37,19 @@ pub(super) const NONE: u32 = u32::MAX;
 /// by the fast path.
 pub(super) struct PairMap {
     slots: Vec<u64>,
+    /// Rank of (a, a) per token a, or NONE: looked up for every run, so a plain array read.
+    self_ranks: Vec<u32>,
     mask: usize,
     shift: u32,
 }
 
 impl PairMap {
-    fn new(pairs: &[(u32, u32)]) -> Self {
+    fn new(pairs: &[(u32, u32)], size: usize) -> Self {
         let capacity = (pairs.len() * 4).next_power_of_two().max(16);
         let shift = 64 - capacity.trailing_zeros();
         let mut map = Self {
             slots: vec![u64::MAX; capacity],
+            self_ranks: vec![NONE; size],
             mask: capacity - 1,
             shift,
         };
@@ -58,6 +61,9 @@ impl PairMap {
             }
             // A repeated pair keeps its last rank, as the `tokenizers` merge map does.
             map.slots[slot] = (u64::from(key) << 32) | rank as u64;
+            if a == b {
+                map.self_ranks[*a as usize] = rank as u32;
+            }
         }
         map
     }
@@ -84,6 +90,12 @@ impl PairMap {
         }
     }
 
+    /// Rank of the pair (a, a), or NONE.
+    #[inline]
+    pub(super) fn self_rank(&self, a: u32) -> u32 {
+        self.self_ranks.get(a as usize).copied().unwrap_or(NONE)
+    }
+
     /// (left, right, effective rank) of every distinct pair.
     fn entries(&self) -> impl Iterator<Item = (u32, u32, u32)> + '_ {
         self.slots
@@ -107,6 +119,13 @@ pub(super) struct FastBpe {
     /// For a two-byte char (U+0080..U+07FF, index cp - 0x80): the token its two bytes always merge
     /// into before either byte can merge with a neighbour, or NONE (see `two_byte_tokens`).
     two_byte: Vec<u32>,
+    /// For each char of the shortcut range (index cp - 0xC0): the symbols `push_char` makes of it
+    /// (NONE where fewer), or None for the two non-letters × and ÷.
+    letter_symbols: Vec<Option<[u32; 2]>>,
+    /// The chars each id decodes to on its own, as (start, len) in `id_chars`, or len NONE when its
+    /// bytes are not whole UTF-8 chars (or the id is unused).
+    id_char_spans: Vec<(u32, u32)>,
+    id_chars: Vec<u32>,
 }
 
 /// Per-call scratch space, reused across calls.
@@ -214,9 +233,20 @@ impl FastBpe {
             }
         }
         let pair_list: Vec<(u32, u32)> = merges.iter().map(|(a, b, _)| (*a, *b)).collect();
-        let pairs = PairMap::new(&pair_list);
+        let pairs = PairMap::new(&pair_list, size);
         let two_byte = two_byte_tokens(&pairs, &merges, &byte_ids, size);
-        Some(Self {
+        let (mut id_char_spans, mut id_chars) = (Vec::with_capacity(size), Vec::new());
+        for piece in &pieces {
+            match piece.as_deref().map(std::str::from_utf8) {
+                Some(Ok(text)) => {
+                    let start = id_chars.len() as u32;
+                    id_chars.extend(text.chars().map(u32::from));
+                    id_char_spans.push((start, id_chars.len() as u32 - start));
+                }
+                _ => id_char_spans.push((0, NONE)),
+            }
+        }
+        let mut bpe = Self {
             regex: SysRegex::new(BYTE_LEVEL_PATTERN).ok()?,
             add_prefix_space,
             byte_ids,
@@ -224,7 +254,26 @@ impl FastBpe {
             merges,
             pieces,
             two_byte,
-        })
+            letter_symbols: Vec::new(),
+            id_char_spans,
+            id_chars,
+        };
+        let mut scratch = Scratch::default();
+        bpe.letter_symbols = (0xC0..=0x24F)
+            .map(|cp| {
+                if !Self::is_shortcut_letter(cp) {
+                    return None;
+                }
+                scratch.ids.clear();
+                bpe.push_char(cp, &mut scratch);
+                let mut symbols = [NONE; 2];
+                for (slot, id) in symbols.iter_mut().zip(&scratch.ids) {
+                    *slot = *id;
+                }
+                Some(symbols)
+            })
+            .collect();
+        Some(bpe)
     }
 
     /// Ids of `text` (the FAST code point string).
@@ -281,21 +330,59 @@ impl FastBpe {
         (0xC0..=0x24F).contains(&cp) && cp != 0xD7 && cp != 0xF7
     }
 
-    /// Ids of a string given as code points that are all [`Self::is_shortcut_letter`]: one regex
-    /// piece (with the prefix space when configured), no string built.
-    pub(super) fn encode_letters(&self, code_points: &[u32], s: &mut Scratch, out: &mut Vec<u32>) {
+    /// Ids of a quantized chunk (integral values) whose code points `q - min_token` all lie in the
+    /// shortcut range, the common case: one regex piece (with the prefix space when configured),
+    /// each coefficient mapped straight to its symbols, no string built. Returns false, with `out`
+    /// empty, as soon as a coefficient falls outside the range (the caller then takes the general
+    /// path, which also reports the errors).
+    pub(super) fn encode_quantized_letters(
+        &self,
+        quantized: &[f64],
+        min_token: f64,
+        s: &mut Scratch,
+        out: &mut Vec<u32>,
+    ) -> bool {
         out.clear();
         s.ids.clear();
-        if code_points.is_empty() {
-            return;
+        if quantized.is_empty() {
+            return true;
         }
         if self.add_prefix_space {
             self.push_byte(b' ', s);
         }
-        for cp in code_points {
-            self.push_char(*cp, s);
+        for q in quantized {
+            let v = q - min_token;
+            // Also false for NaN; a negative v (clipped to 0 by FAST) is no letter either.
+            if !(0xC0 as f64..=0x24F as f64).contains(&v) {
+                return false;
+            }
+            let Some(symbols) = self.letter_symbols[(v as u32 - 0xC0) as usize] else {
+                return false;
+            };
+            for id in symbols {
+                if id != NONE {
+                    s.ids.push(id);
+                }
+            }
         }
         self.merge(s, out);
+        true
+    }
+
+    /// The coefficients (`char + min_token`) of ids that each decode to whole chars, read from the
+    /// per-id tables; None when an id does not (unknown, or bytes split across ids), for the byte
+    /// path. Their concatenation is then valid UTF-8 and these are its chars.
+    pub(super) fn decode_coefficients(&self, ids: &[u32], min_token: i64) -> Option<Vec<i64>> {
+        let mut out = Vec::with_capacity(ids.len() * 8);
+        for id in ids {
+            let (start, len) = *self.id_char_spans.get(*id as usize)?;
+            if len == NONE {
+                return None;
+            }
+            let chars = &self.id_chars[start as usize..(start + len) as usize];
+            out.extend(chars.iter().map(|c| i64::from(*c) + min_token));
+        }
+        Some(out)
     }
 
     #[inline]

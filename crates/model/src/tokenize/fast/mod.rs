@@ -127,6 +127,14 @@ thread_local! {
     static SCRATCH: std::cell::RefCell<(bpe::Scratch, Vec<u8>)> = std::cell::RefCell::new(Default::default());
 }
 
+/// Runs `body` on this thread's reused scratch buffers (fresh ones if they are in use already).
+fn with_scratch<R>(body: impl FnOnce(&mut (bpe::Scratch, Vec<u8>)) -> R) -> R {
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut scratch) => body(&mut scratch),
+        Err(_) => body(&mut Default::default()),
+    })
+}
+
 impl std::fmt::Debug for FastTokenizer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("FastTokenizer")
@@ -312,30 +320,15 @@ impl FastTokenizer {
         let Some(fast) = &self.fast_bpe else {
             return self.encode_text_via_tokenizers(&self.quantized_string(quantized, dim)?);
         };
-        let code_points = self.code_points(quantized, dim)?;
-        let letters = code_points
-            .iter()
-            .all(|cp| bpe::FastBpe::is_shortcut_letter(*cp));
-        let text = if letters {
-            String::new()
-        } else {
-            self.quantized_string(quantized, dim)?
-        };
-        Ok(SCRATCH.with(|cell| {
-            let mut out = Vec::with_capacity(code_points.len() / 4);
-            let mut spare = bpe::Scratch::default();
-            let mut borrowed = cell.try_borrow_mut();
-            let scratch = match borrowed.as_mut() {
-                Ok(s) => &mut s.0,
-                Err(_) => &mut spare,
-            };
-            if letters {
-                fast.encode_letters(&code_points, scratch, &mut out);
-            } else {
-                fast.encode(&text, scratch, &mut out);
-            }
-            out
-        }))
+        let min_token = self.config.min_token as f64;
+        let mut out = Vec::with_capacity(quantized.len() / 4);
+        if with_scratch(|s| fast.encode_quantized_letters(quantized, min_token, &mut s.0, &mut out))
+        {
+            return Ok(out);
+        }
+        let text = self.quantized_string(quantized, dim)?;
+        with_scratch(|s| fast.encode(&text, &mut s.0, &mut out));
+        Ok(out)
     }
 
     /// True when encode/decode take the array fast path (see `fast/bpe.rs`) rather than the
@@ -378,13 +371,13 @@ impl FastTokenizer {
             let text = self.decode_text_via_tokenizers(ids)?;
             return Ok(of_text(&self.cleaned_up(text)));
         };
-        let text = SCRATCH.with(|cell| {
-            let mut spare = Vec::new();
-            let mut borrowed = cell.try_borrow_mut();
-            let bytes = match borrowed.as_mut() {
-                Ok(s) => &mut s.1,
-                Err(_) => &mut spare,
-            };
+        if !self.clean_up_spaces {
+            if let Some(coefficients) = fast.decode_coefficients(ids, min_token) {
+                return Ok(coefficients);
+            }
+        }
+        let text = with_scratch(|s| {
+            let bytes = &mut s.1;
             fast.decode_bytes(ids, bytes);
             // Valid UTF-8 (what a well-formed token list gives) is read in place; only invalid
             // bytes need the lossy copy, which puts U+FFFD where they were.

@@ -62,22 +62,32 @@ impl Merges<'_> {
         if ids.is_empty() {
             return;
         }
+        // Runs of equal ids without a branch per symbol (whether a symbol starts a run is data,
+        // so a branch on it is mispredicted often): every symbol rewrites the run it belongs to,
+        // so each run's last write holds its full count.
+        let blank = Run {
+            token: NONE,
+            count: 0,
+            prev: NONE,
+            next: NONE,
+        };
         s.runs.clear();
-        for id in ids {
-            match s.runs.last_mut() {
-                Some(run) if run.token == *id => run.count += 1,
-                _ => {
-                    let k = s.runs.len() as u32;
-                    s.runs.push(Run {
-                        token: *id,
-                        count: 1,
-                        prev: k.wrapping_sub(1),
-                        next: k + 1,
-                    });
-                }
-            }
+        s.runs.resize(ids.len(), blank);
+        let (mut k, mut count, mut token) = (0usize, 0u32, ids[0]);
+        for &id in ids {
+            let starts = id != token;
+            k += usize::from(starts);
+            count = if starts { 1 } else { count + 1 };
+            token = id;
+            s.runs[k] = Run {
+                token,
+                count,
+                prev: (k as u32).wrapping_sub(1),
+                next: k as u32 + 1,
+            };
         }
-        let last = s.runs.len() - 1;
+        s.runs.truncate(k + 1);
+        let last = k;
         s.runs[last].next = NONE;
         s.first = 0;
         s.head.resize(self.merges.len(), NONE);
@@ -133,7 +143,7 @@ impl Merges<'_> {
     fn queue_self(&self, s: &mut RunScratch, k: u32) {
         let run = s.runs[k as usize];
         if run.count >= 2 {
-            let rank = self.pairs.rank(run.token, run.token);
+            let rank = self.pairs.self_rank(run.token);
             if rank != NONE {
                 Self::push(s, rank, k << 1);
             }
