@@ -47,6 +47,9 @@ pub(super) struct RunScratch {
     /// else the run's own (a, a) pair), and the next entry of the same rank.
     entry: Vec<u32>,
     entry_next: Vec<u32>,
+    /// The lowest rank the merge loop has not started: a self merge at this rank or above is
+    /// still to come.
+    unstarted: u32,
 }
 
 /// The merge tables `merge_runs` reads.
@@ -95,6 +98,7 @@ impl Merges<'_> {
         s.queued.resize(self.merges.len().div_ceil(64), 0);
         s.entry.clear();
         s.entry_next.clear();
+        s.unstarted = 0;
         for k in 0..s.runs.len() as u32 {
             self.queue_self(s, k);
             self.queue_boundary(s, k);
@@ -109,6 +113,7 @@ impl Merges<'_> {
             }
             let rank = word * 64 + bits.trailing_zeros() as usize;
             s.queued[word] &= bits - 1;
+            s.unstarted = rank as u32 + 1;
             let mut e = s.head[rank];
             let (left, right, new) = self.merges[rank];
             while e != NONE {
@@ -150,14 +155,26 @@ impl Merges<'_> {
         }
     }
 
-    /// Queues the pair of run k's last symbol and the next run's first.
+    /// Queues the pair of run k's last symbol and the next run's first, unless a side is sure to
+    /// be rewritten first by its own (a, a) merge, which queues its boundaries again (see
+    /// `merge_boundary` for a side that loses the merge): such an entry could only expire, and
+    /// skipping it saves a quarter of the queue (1300 → 1000 entries on a (50, 32) FAST chunk).
     fn queue_boundary(&self, s: &mut RunScratch, k: u32) {
         let run = s.runs[k as usize];
-        if run.next != NONE {
-            let rank = self.pairs.rank(run.token, s.runs[run.next as usize].token);
-            if rank != NONE {
-                Self::push(s, rank, k << 1 | 1);
-            }
+        if run.next == NONE {
+            return;
+        }
+        let next = s.runs[run.next as usize];
+        let rank = self.pairs.rank(run.token, next.token);
+        if rank == NONE {
+            return;
+        }
+        let self_merges_first = |side: Run| {
+            let own = self.pairs.self_rank(side.token);
+            side.count >= 2 && own < rank && own >= s.unstarted
+        };
+        if !self_merges_first(run) && !self_merges_first(next) {
+            Self::push(s, rank, k << 1 | 1);
         }
     }
 
@@ -190,14 +207,26 @@ impl Merges<'_> {
         let new = self.insert_after(s, k, m);
         s.runs[k as usize].count -= 1;
         s.runs[right as usize].count -= 1;
-        if s.runs[k as usize].count == 0 {
+        let (left_count, right_count) = (s.runs[k as usize].count, s.runs[right as usize].count);
+        if left_count == 0 {
             Self::unlink(s, k);
         }
-        if s.runs[right as usize].count == 0 {
+        if right_count == 0 {
             Self::unlink(s, right);
         }
         let new = self.join_neighbours(s, new);
         self.queue_changed(s, new);
+        // A side left with one symbol has no (a, a) merge to come, so its boundary on the far
+        // side, which `queue_boundary` may have skipped waiting for that merge, is queued now.
+        if left_count == 1 {
+            let prev = s.runs[k as usize].prev;
+            if prev != NONE {
+                self.queue_boundary(s, prev);
+            }
+        }
+        if right_count == 1 {
+            self.queue_boundary(s, right);
+        }
     }
 
     /// Queues what run k's change created: its own pair, and the boundaries on both sides.
