@@ -15,7 +15,10 @@ use internvla_model::tokenize::fast::{DecodeMode, FastTokenizer};
 const HORIZON: usize = 50;
 const DIM: usize = 32;
 const CHUNKS: usize = 200;
-const RUNS: usize = 7;
+/// Best of this many runs of all chunks: Rust's runs take ~10 ms, short enough that a burst of the
+/// shared machine's noise spoils several in a row, so it gets more of them than Python's ~170 ms.
+const RUST_RUNS: usize = 31;
+const PYTHON_RUNS: usize = 7;
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -77,10 +80,10 @@ fn encode_decode_all(fast: &FastTokenizer, chunks: &[Vec<f64>]) -> usize {
     tokens
 }
 
-/// Best-of-RUNS seconds per chunk.
+/// Best-of-RUST_RUNS seconds per chunk.
 fn rust_best(fast: &FastTokenizer, chunks: &[Vec<f64>]) -> f64 {
     encode_decode_all(fast, chunks); // warm the DCT plan and the BPE cache as Python's run warms
-    (0..RUNS)
+    (0..RUST_RUNS)
         .map(|_| {
             let t = Instant::now();
             black_box(encode_decode_all(fast, chunks));
@@ -129,7 +132,7 @@ fn python_best(npy: &Path) -> Result<(f64, usize), String> {
         .arg(root().join("python/training"))
         .arg(root().join("tests/fixtures/tokenize/fast_tiny"))
         .arg(npy)
-        .arg(RUNS.to_string())
+        .arg(PYTHON_RUNS.to_string())
         .output()
         .map_err(|e| format!("cannot run {}: {e}", python().display()))?;
     if !out.status.success() {
@@ -176,7 +179,7 @@ fn main() {
     write_npy(&npy, &chunks);
     let rust = rust_best(&fast, &chunks);
     let rust_tokens = encode_decode_all(&fast, &chunks);
-    println!("\nFAST encode+decode, {CHUNKS} chunks of ({HORIZON}, {DIM}), best of {RUNS} runs, same run:");
+    println!("\nFAST encode+decode, {CHUNKS} chunks of ({HORIZON}, {DIM}), same run (best of {RUST_RUNS} runs of all chunks for Rust, {PYTHON_RUNS} for Python):");
     println!(
         "  rust   {:9.1} us/chunk  ({:.0} tokens/chunk)",
         rust * 1e6,
