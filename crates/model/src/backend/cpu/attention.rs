@@ -55,19 +55,22 @@ pub(crate) fn attention(
                     _ => d.lk,
                 };
                 let (live, hidden) = row.split_at_mut(limit);
-                fastmath::dispatch(|| match mask {
-                    CpuMask::Visible(m) => live
-                        .iter_mut()
-                        .zip(&m[i * d.lk..i * d.lk + limit])
-                        .for_each(|(s, &vis)| {
-                            *s = if vis != 0.0 {
-                                *s * d.scale
-                            } else {
-                                f32::NEG_INFINITY
-                            }
-                        }),
-                    _ => live.iter_mut().for_each(|s| *s *= d.scale),
-                });
+                fastmath::dispatch(
+                    #[inline(always)]
+                    || match mask {
+                        CpuMask::Visible(m) => live
+                            .iter_mut()
+                            .zip(&m[i * d.lk..i * d.lk + limit])
+                            .for_each(|(s, &vis)| {
+                                *s = if vis != 0.0 {
+                                    *s * d.scale
+                                } else {
+                                    f32::NEG_INFINITY
+                                }
+                            }),
+                        _ => live.iter_mut().for_each(|s| *s *= d.scale),
+                    },
+                );
                 softmax_in_place(live);
                 hidden.fill(0.0);
             }

@@ -31,17 +31,20 @@ pub(crate) fn causal_conv1d_silu(
     }
     let mut out = vec![0.0f32; len * channels];
     let row = |(t, o): (usize, &mut [f32])| {
-        fastmath::dispatch(|| {
-            o.fill(0.0);
-            for j in 0..kernel {
-                let w = &taps[j * channels..(j + 1) * channels];
-                let x = &ext[(t + 1 + j) * channels..(t + 2 + j) * channels];
-                o.iter_mut()
-                    .zip(w.iter().zip(x))
-                    .for_each(|(o, (&w, &x))| *o += w * x);
-            }
-            o.iter_mut().for_each(|v| *v = silu(*v));
-        })
+        fastmath::dispatch(
+            #[inline(always)]
+            || {
+                o.fill(0.0);
+                for j in 0..kernel {
+                    let w = &taps[j * channels..(j + 1) * channels];
+                    let x = &ext[(t + 1 + j) * channels..(t + 2 + j) * channels];
+                    o.iter_mut()
+                        .zip(w.iter().zip(x))
+                        .for_each(|(o, (&w, &x))| *o += w * x);
+                }
+                o.iter_mut().for_each(|v| *v = silu(*v));
+            },
+        )
     };
     if len * channels * kernel >= 1 << 16 {
         out.par_chunks_mut(channels).enumerate().for_each(row);

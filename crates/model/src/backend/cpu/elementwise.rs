@@ -35,7 +35,10 @@ fn gelu_erf(x: f32) -> f32 {
 /// vectorises at the dispatched width.
 #[inline(always)]
 fn map(out: &mut [f32], x: &[f32], f: impl Fn(f32) -> f32 + Copy) {
-    fastmath::dispatch(|| out.iter_mut().zip(x).for_each(|(o, &v)| *o = f(v)))
+    fastmath::dispatch(
+        #[inline(always)]
+        || out.iter_mut().zip(x).for_each(|(o, &v)| *o = f(v)),
+    )
 }
 
 fn apply(out: &mut [f32], x: &[f32], op: UnaryOp) {

@@ -21,8 +21,29 @@ fn for_rows(out: &mut [f32], x: &[f32], row_len: usize, f: impl Fn(&mut [f32], &
     }
 }
 
+/// Σ v² in f64, in 8 partial sums (so the adds do not wait on one another and the loop
+/// vectorises), combined in a fixed order. The order moves the f64 sum by ~1e-16 relative, so
+/// the f32 statistic is the same but at rare rounding ties, far inside every test's tolerance.
 fn sum_sq(r: &[f32]) -> f64 {
-    r.iter().map(|&v| (v as f64) * (v as f64)).sum()
+    const LANES: usize = 8;
+    fastmath::dispatch(
+        #[inline(always)]
+        || {
+            let mut partial = [0.0f64; LANES];
+            let mut chunks = r.chunks_exact(LANES);
+            for chunk in &mut chunks {
+                for (p, &v) in partial.iter_mut().zip(chunk) {
+                    *p += (v as f64) * (v as f64);
+                }
+            }
+            let tail: f64 = chunks
+                .remainder()
+                .iter()
+                .map(|&v| (v as f64) * (v as f64))
+                .sum();
+            partial.iter().sum::<f64>() + tail
+        },
+    )
 }
 
 pub(crate) fn norm(
@@ -72,7 +93,10 @@ pub(crate) fn gated_rms_norm(
     row_len: usize,
 ) -> Vec<f32> {
     let mut out = norm(x, NormOp::Rms { eps }, row_len, Some(weight), None);
-    fastmath::dispatch(|| out.iter_mut().zip(gate).for_each(|(o, &g)| *o *= silu(g)));
+    fastmath::dispatch(
+        #[inline(always)]
+        || out.iter_mut().zip(gate).for_each(|(o, &g)| *o *= silu(g)),
+    );
     out
 }
 
@@ -100,19 +124,22 @@ pub(crate) fn softmax_in_place(row: &mut [f32]) {
         return;
     }
     let mut sums = [0.0f32; LANES];
-    fastmath::dispatch(|| {
-        let mut chunks = row.chunks_exact_mut(LANES);
-        for chunk in &mut chunks {
-            for (v, s) in chunk.iter_mut().zip(sums.iter_mut()) {
+    fastmath::dispatch(
+        #[inline(always)]
+        || {
+            let mut chunks = row.chunks_exact_mut(LANES);
+            for chunk in &mut chunks {
+                for (v, s) in chunk.iter_mut().zip(sums.iter_mut()) {
+                    *v = fastmath::exp(*v - max);
+                    *s += *v;
+                }
+            }
+            for (v, s) in chunks.into_remainder().iter_mut().zip(sums.iter_mut()) {
                 *v = fastmath::exp(*v - max);
                 *s += *v;
             }
-        }
-        for (v, s) in chunks.into_remainder().iter_mut().zip(sums.iter_mut()) {
-            *v = fastmath::exp(*v - max);
-            *s += *v;
-        }
-    });
+        },
+    );
     let inv = 1.0 / sums.iter().sum::<f32>();
     row.iter_mut().for_each(|v| *v *= inv);
 }

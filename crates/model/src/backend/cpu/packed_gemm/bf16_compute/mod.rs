@@ -157,9 +157,15 @@ fn with_lhs_buffer<R>(len: usize, f: impl FnOnce(&mut [u16]) -> R) -> R {
 fn pack_lhs(x: &[f32], m: usize, k: usize, kp: usize, dst: &mut [u16], parallel: bool) {
     let row = |(r, out): (usize, &mut [u16])| {
         if r < m {
-            for (o, &v) in out[..k].iter_mut().zip(&x[r * k..][..k]) {
-                *o = bf16::from_f32(v).to_bits();
-            }
+            // At the dispatched width: the conversion is a few integer ops per value.
+            crate::backend::cpu::dispatch(
+                #[inline(always)]
+                || {
+                    for (o, &v) in out[..k].iter_mut().zip(&x[r * k..][..k]) {
+                        *o = bf16::from_f32(v).to_bits();
+                    }
+                },
+            );
             out[k..].fill(0);
         } else {
             out.fill(0);
