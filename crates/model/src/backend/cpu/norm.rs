@@ -21,29 +21,26 @@ fn for_rows(out: &mut [f32], x: &[f32], row_len: usize, f: impl Fn(&mut [f32], &
     }
 }
 
-/// Σ v² in f64, in 8 partial sums (so the adds do not wait on one another and the loop
+/// Σ f(v) in f64, in 8 partial sums (so the adds do not wait on one another and the loop
 /// vectorises), combined in a fixed order. The order moves the f64 sum by ~1e-16 relative, so
-/// the f32 statistic is the same but at rare rounding ties, far inside every test's tolerance.
-fn sum_sq(r: &[f32]) -> f64 {
+/// the f32 statistics are the same but at rare rounding ties, far inside every test's tolerance.
+#[inline(always)]
+fn sum_f64(r: &[f32], f: impl Fn(f32) -> f64) -> f64 {
     const LANES: usize = 8;
-    fastmath::dispatch(
-        #[inline(always)]
-        || {
-            let mut partial = [0.0f64; LANES];
-            let mut chunks = r.chunks_exact(LANES);
-            for chunk in &mut chunks {
-                for (p, &v) in partial.iter_mut().zip(chunk) {
-                    *p += (v as f64) * (v as f64);
-                }
-            }
-            let tail: f64 = chunks
-                .remainder()
-                .iter()
-                .map(|&v| (v as f64) * (v as f64))
-                .sum();
-            partial.iter().sum::<f64>() + tail
-        },
-    )
+    let mut partial = [0.0f64; LANES];
+    let mut chunks = r.chunks_exact(LANES);
+    for chunk in &mut chunks {
+        for (p, &v) in partial.iter_mut().zip(chunk) {
+            *p += f(v);
+        }
+    }
+    let tail: f64 = chunks.remainder().iter().map(|&v| f(v)).sum();
+    partial.iter().sum::<f64>() + tail
+}
+
+#[inline(always)]
+fn sum_sq(r: &[f32]) -> f64 {
+    sum_f64(r, |v| (v as f64) * (v as f64))
 }
 
 pub(crate) fn norm(
@@ -55,34 +52,43 @@ pub(crate) fn norm(
 ) -> Vec<f32> {
     let mut out = vec![0.0f32; x.len()];
     for_rows(&mut out, x, row_len, |o, r| {
-        match op {
-            NormOp::Rms { eps } => {
-                let inv = 1.0 / ((sum_sq(r) / row_len as f64) as f32 + eps).sqrt();
-                o.iter_mut().zip(r).for_each(|(o, &v)| *o = v * inv);
-            }
-            NormOp::L2 { eps } => {
-                let inv = 1.0 / (sum_sq(r) as f32 + eps).sqrt();
-                o.iter_mut().zip(r).for_each(|(o, &v)| *o = v * inv);
-            }
-            NormOp::Layer { eps } => {
-                let mean = r.iter().map(|&v| v as f64).sum::<f64>() / row_len as f64;
-                let var =
-                    r.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / row_len as f64;
-                let inv = 1.0 / (var as f32 + eps).sqrt();
-                let mean = mean as f32;
-                o.iter_mut()
-                    .zip(r)
-                    .for_each(|(o, &v)| *o = (v - mean) * inv);
-            }
-        }
-        if let Some(w) = weight {
-            o.iter_mut().zip(w).for_each(|(o, &w)| *o *= w);
-        }
-        if let Some(b) = bias {
-            o.iter_mut().zip(b).for_each(|(o, &b)| *o += b);
-        }
+        fastmath::dispatch(
+            #[inline(always)]
+            || norm_row(o, r, op, weight, bias),
+        )
     });
     out
+}
+
+/// One row of [`norm`].
+#[inline(always)]
+fn norm_row(o: &mut [f32], r: &[f32], op: NormOp, weight: Option<&[f32]>, bias: Option<&[f32]>) {
+    let row_len = r.len();
+    match op {
+        NormOp::Rms { eps } => {
+            let inv = 1.0 / ((sum_sq(r) / row_len as f64) as f32 + eps).sqrt();
+            o.iter_mut().zip(r).for_each(|(o, &v)| *o = v * inv);
+        }
+        NormOp::L2 { eps } => {
+            let inv = 1.0 / (sum_sq(r) as f32 + eps).sqrt();
+            o.iter_mut().zip(r).for_each(|(o, &v)| *o = v * inv);
+        }
+        NormOp::Layer { eps } => {
+            let mean = sum_f64(r, |v| v as f64) / row_len as f64;
+            let var = sum_f64(r, |v| (v as f64 - mean).powi(2)) / row_len as f64;
+            let inv = 1.0 / (var as f32 + eps).sqrt();
+            let mean = mean as f32;
+            o.iter_mut()
+                .zip(r)
+                .for_each(|(o, &v)| *o = (v - mean) * inv);
+        }
+    }
+    if let Some(w) = weight {
+        o.iter_mut().zip(w).for_each(|(o, &w)| *o *= w);
+    }
+    if let Some(b) = bias {
+        o.iter_mut().zip(b).for_each(|(o, &b)| *o += b);
+    }
 }
 
 pub(crate) fn gated_rms_norm(
@@ -102,6 +108,15 @@ pub(crate) fn gated_rms_norm(
 
 /// Softmax of one row in place; a row with no finite entry (all keys hidden) becomes zeros.
 pub(crate) fn softmax_in_place(row: &mut [f32]) {
+    // Every loop at the dispatched width (the max and the normalising product too).
+    fastmath::dispatch(
+        #[inline(always)]
+        || softmax_row(row),
+    )
+}
+
+#[inline(always)]
+fn softmax_row(row: &mut [f32]) {
     // The max and the sum are kept in LANES partial results (combined at the end) so that both
     // loops vectorise: one running f32 total would chain every add on the previous one.
     const LANES: usize = 16;
@@ -124,22 +139,17 @@ pub(crate) fn softmax_in_place(row: &mut [f32]) {
         return;
     }
     let mut sums = [0.0f32; LANES];
-    fastmath::dispatch(
-        #[inline(always)]
-        || {
-            let mut chunks = row.chunks_exact_mut(LANES);
-            for chunk in &mut chunks {
-                for (v, s) in chunk.iter_mut().zip(sums.iter_mut()) {
-                    *v = fastmath::exp(*v - max);
-                    *s += *v;
-                }
-            }
-            for (v, s) in chunks.into_remainder().iter_mut().zip(sums.iter_mut()) {
-                *v = fastmath::exp(*v - max);
-                *s += *v;
-            }
-        },
-    );
+    let mut chunks = row.chunks_exact_mut(LANES);
+    for chunk in &mut chunks {
+        for (v, s) in chunk.iter_mut().zip(sums.iter_mut()) {
+            *v = fastmath::exp(*v - max);
+            *s += *v;
+        }
+    }
+    for (v, s) in chunks.into_remainder().iter_mut().zip(sums.iter_mut()) {
+        *v = fastmath::exp(*v - max);
+        *s += *v;
+    }
     let inv = 1.0 / sums.iter().sum::<f32>();
     row.iter_mut().for_each(|v| *v *= inv);
 }
