@@ -83,29 +83,26 @@ impl DctPlan {
         // Frequencies in pairs (an even one on the sums, the odd one after it on the differences)
         // over groups of 4 column blocks: 8 independent sums in registers, so the adds overlap
         // instead of waiting on one another.
-        let mut k = 0;
-        while k < t {
-            let mut b = 0;
+        for k in (0..t).step_by(2) {
             if k + 1 < t {
-                while b + 4 <= nb {
-                    self.forward_group::<2, 4>(&folded, k, b, out);
-                    b += 4;
-                }
-                while b < nb {
-                    self.forward_group::<2, 1>(&folded, k, b, out);
-                    b += 1;
-                }
+                self.forward_blocks::<2>(&folded, k, out);
             } else {
-                while b + 4 <= nb {
-                    self.forward_group::<1, 4>(&folded, k, b, out);
-                    b += 4;
-                }
-                while b < nb {
-                    self.forward_group::<1, 1>(&folded, k, b, out);
-                    b += 1;
-                }
+                self.forward_blocks::<1>(&folded, k, out);
             }
-            k += 2;
+        }
+    }
+
+    /// Frequencies `k..k + K` over every column block, 4 at a time, then one at a time.
+    #[inline(always)]
+    fn forward_blocks<const K: usize>(&self, f: &Folded<'_>, k: usize, out: &mut [f64]) {
+        let mut b = 0;
+        while b + 4 <= f.rows.per_row {
+            self.forward_group::<K, 4>(f, k, b, out);
+            b += 4;
+        }
+        while b < f.rows.per_row {
+            self.forward_group::<K, 1>(f, k, b, out);
+            b += 1;
         }
     }
 
