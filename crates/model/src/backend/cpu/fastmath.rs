@@ -57,6 +57,11 @@ pub(crate) fn tanh(x: f32) -> f32 {
 
 /// Runs `body` compiled for the best instruction set this CPU has (AVX-512, AVX2+FMA, or the
 /// baseline), so the loops inside auto-vectorise at that width.
+///
+/// Only code inlined into the wrappers gets their target features, so mark the closure
+/// `#[inline(always)]` (and any helper it calls): otherwise LLVM may keep it as a separate
+/// baseline-compiled function called from the AVX-512 wrapper, which silently runs SSE code
+/// (as five callers once did: the GDN conv was ~5 % of an expert step at 4 lanes).
 #[inline(always)]
 pub(crate) fn dispatch<R>(body: impl FnOnce() -> R) -> R {
     #[cfg(target_arch = "x86_64")]
