@@ -1,7 +1,9 @@
 //! Core op benchmarks at Qwen3.5-2B shapes on CPU (issue 2): GEMM, the gated delta rule, one
 //! Gated DeltaNet layer and one gated full-attention layer, each against its PyTorch (or
 //! numpy/OpenBLAS) baseline measured in the same run; and, without a baseline, GEMM with bf16
-//! weights and on one thread, and the small ops of a Gated DeltaNet layer one by one.
+//! weights (widened to f32, and the bf16-fast mode's bf16 products on this CPU's bf16 kernel, two
+//! threads and one: its GFLOP/s against the `vdpbf16ps`/AMX peak say how close the kernel runs to
+//! the machine) and on one thread, and the small ops of a Gated DeltaNet layer one by one.
 //!
 //! `cargo bench -p internvla-model --bench core_ops` (set INTERNVLA_PYTHON for the baseline).
 
@@ -96,14 +98,20 @@ fn main() {
         .num_threads(1)
         .build()
         .expect("1-thread pool");
-    for (m, k, n) in [(100usize, 2048usize, 6144usize), (100, 1024, 3072)] {
+    for (m, k, n) in [
+        (100usize, 2048usize, 6144usize),
+        (612, 2048, 6144),
+        (100, 1024, 3072),
+    ] {
         let x = random(&[m, k], 1, 1.0);
         let w = random(&[n, k], 2, 0.02);
         let w16 = w.to_dtype(DType::BF16).expect("bf16");
         let packed = w.pack_for_cpu_linear().expect("pack");
         let packed16 = w16.pack_for_cpu_linear().expect("pack bf16");
+        // The fast mode's bf16-compute product (x rounded to bf16, f32 accumulation).
+        let fast = w16.prepare_linear_weight_bf16().expect("bf16-fast");
         let flops = 2.0 * (m * k * n) as f64;
-        for (label, weight) in [("packed", &packed16), ("faer", &w16)] {
+        for (label, weight) in [("packed", &packed16), ("faer", &w16), ("fast", &fast)] {
             common::bench(
                 &mut c,
                 "gemm_bf16",
@@ -114,7 +122,7 @@ fn main() {
                 },
             );
         }
-        for (label, weight) in [("packed", &packed), ("faer", &w)] {
+        for (label, weight) in [("packed", &packed), ("faer", &w), ("bf16_fast", &fast)] {
             common::bench(
                 &mut c,
                 "gemm_1t",
