@@ -2,8 +2,8 @@
 //! Gated DeltaNet layer and one gated full-attention layer, each against its PyTorch (or
 //! numpy/OpenBLAS) baseline measured in the same run; and, without a baseline, GEMM with bf16
 //! weights (widened to f32, and the bf16-fast mode's bf16 products on this CPU's bf16 kernel, two
-//! threads and one: its GFLOP/s against the `vdpbf16ps`/AMX peak say how close the kernel runs to
-//! the machine) and on one thread, and the small ops of a Gated DeltaNet layer one by one.
+//! threads and one: compare its GFLOP/s with the `vdpbf16ps`/AMX peak the control-step bench
+//! prints) and on one thread, and the small ops of a Gated DeltaNet layer one by one.
 //!
 //! `cargo bench -p internvla-model --bench core_ops` (set INTERNVLA_PYTHON for the baseline).
 
